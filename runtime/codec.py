@@ -1,0 +1,132 @@
+"""Wire format: a fixed prefix, a JSON header, then raw numpy buffers.
+
+Layout: ``b"RVDM" | u16 version | u32 header length | header JSON | padding | buffers``.
+The header names the message type, its scalar fields, and for every array its dtype, shape,
+offset and encoding. Decoding maps arrays onto the payload with `np.frombuffer` (no copy);
+optional per-link compression stores depth as PNG and colour as PNG or JPEG.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+from typing import Any
+
+import numpy as np
+
+from rvdslam.runtime.messages import Message
+
+MAGIC = b"RVDM"
+WIRE_VERSION = 1
+_PREFIX = struct.Struct("<4sHI")
+_ALIGN = 64
+COMPRESSIONS = ("none", "png", "jpeg")
+
+
+class CodecError(ValueError):
+    """A payload that is not a message of this wire version."""
+
+
+def _pad(n: int) -> int:
+    return (-n) % _ALIGN
+
+
+def _compress(name: str, arr: np.ndarray, compression: str) -> tuple[bytes, str] | None:
+    """Image arrays as PNG/JPEG bytes, or None to send raw."""
+    if compression == "none" or arr.ndim not in (2, 3):
+        return None
+    import cv2
+
+    if arr.dtype == np.uint16 and arr.ndim == 2:
+        ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        return (buf.tobytes(), "png") if ok else None
+    if arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] == 3:
+        bgr = arr[..., ::-1]
+        if compression == "jpeg":
+            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+            return (buf.tobytes(), "jpeg") if ok else None
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        return (buf.tobytes(), "png") if ok else None
+    return None
+
+
+def _decompress(raw: memoryview, encoding: str) -> np.ndarray:
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise CodecError(f"corrupt {encoding} buffer in message")
+    return img[..., ::-1].copy() if img.ndim == 3 else img
+
+
+def encode(msg: Message, meta: dict[str, Any] | None = None, compression: str = "none") -> bytes:
+    """Serialise a message (plus runtime metadata such as capture time) to bytes."""
+    fields: dict[str, Any] = {}
+    arrays: dict[str, list[Any]] = {}
+    buffers: list[bytes | memoryview] = []
+    offset = 0
+    for f in dataclasses.fields(msg):
+        value = getattr(msg, f.name)
+        if isinstance(value, np.ndarray):
+            packed = _compress(f.name, value, compression)
+            if packed is None:
+                data = np.ascontiguousarray(value)
+                raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""
+                encoding = "raw"
+            else:
+                raw, encoding = packed
+            arrays[f.name] = [value.dtype.str, list(value.shape), offset, len(raw), encoding]
+            buffers.append(raw)
+            pad = _pad(len(raw))
+            if pad:
+                buffers.append(b"\0" * pad)
+            offset += len(raw) + pad
+        else:
+            fields[f.name] = value
+    header = json.dumps(
+        {"type": type(msg).__name__, "fields": fields, "arrays": arrays, "meta": meta or {}},
+        separators=(",", ":"),
+    ).encode()
+    head = _PREFIX.pack(MAGIC, WIRE_VERSION, len(header)) + header
+    head += b"\0" * _pad(len(head))
+    return b"".join([head, *buffers])
+
+
+def encode_control(kind: str, meta: dict[str, Any] | None = None) -> bytes:
+    """A data-less control marker (for example end of stream) in the same framing."""
+    header = json.dumps({"type": None, "control": kind, "meta": meta or {}}).encode()
+    return _PREFIX.pack(MAGIC, WIRE_VERSION, len(header)) + header
+
+
+def decode(payload: bytes | bytearray | memoryview) -> tuple[Message | None, dict[str, Any]]:
+    """Parse a payload; returns (message, header). Control markers give (None, header)."""
+    view = memoryview(payload)
+    if len(view) < _PREFIX.size:
+        raise CodecError(f"payload of {len(view)} bytes is too short for a message")
+    magic, version, hlen = _PREFIX.unpack_from(view)
+    if magic != MAGIC:
+        raise CodecError("payload is not an rvdslam message (bad magic)")
+    if version != WIRE_VERSION:
+        raise CodecError(
+            f"message wire version {version} but this rvdslam speaks {WIRE_VERSION}: "
+            "run the same rvdslam version on every machine"
+        )
+    start = _PREFIX.size
+    header = json.loads(bytes(view[start : start + hlen]))
+    if header.get("type") is None:
+        return None, header
+    cls = Message.registry.get(header["type"])
+    if cls is None:
+        raise CodecError(f"unknown message type {header['type']!r}")
+    base = start + hlen
+    base += _pad(base)
+    values = dict(header["fields"])
+    for name, (dtype, shape, off, nbytes, encoding) in header["arrays"].items():
+        raw = view[base + off : base + off + nbytes]
+        if encoding == "raw":
+            arr = np.frombuffer(raw, dtype=np.dtype(dtype)) if nbytes else np.empty(0, dtype)
+            values[name] = arr.reshape(shape)
+        else:
+            values[name] = _decompress(raw, encoding).reshape(shape)
+    return cls(**values), header

@@ -1,0 +1,146 @@
+"""Node base classes: what a processing step declares and how the runtime calls it.
+
+A node declares typed `inputs` and `outputs` (port name -> message class) and a pydantic
+`Params` model. Node code is pure processing: it never touches Zenoh, threads or files it was
+not asked to write, so a unit test can simply call it::
+
+    box = BoxFilter(u_min=40, z_max=2.3)
+    out = box.process("frames", frame)      # -> {"frames": filtered}
+
+`process` and `finish` return the messages to emit: ``None``, a dict ``{port: message}`` or
+an iterable of ``(port, message)`` pairs (several messages per port). Sources implement
+`generate`, an iterator of the same.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict
+
+from rvdslam.runtime.messages import Message
+
+Emitted = Mapping[str, Message] | Iterable[tuple[str, Message]] | None
+
+
+class Params(BaseModel):
+    """Base of every node's params: unknown keys are errors, values are validated."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+@dataclass
+class NodeContext:
+    """What the runtime tells a node about where it runs."""
+
+    name: str = "node"
+    graph: str = "graph"
+    mode: str = "lossless"
+    out_dir: Path = field(default_factory=Path.cwd)
+    log: logging.Logger = field(default_factory=lambda: logging.getLogger("rvdslam"))
+
+    def path(self, relative: str | Path) -> Path:
+        """A path for an output file: relative paths land in the run folder."""
+        p = Path(relative)
+        return p if p.is_absolute() else self.out_dir / p
+
+
+class Node:
+    """A processing step. Subclass `Source`, `Processor` or `Sink`."""
+
+    kind: ClassVar[str] = "node"
+    Params: ClassVar[type[Params]] = Params
+    inputs: ClassVar[dict[str, type[Message]]] = {}
+    outputs: ClassVar[dict[str, type[Message]]] = {}
+    required_inputs: ClassVar[tuple[str, ...] | None] = None  # None: every input is required
+
+    def __init__(
+        self,
+        params: Params | Mapping[str, Any] | None = None,
+        *,
+        context: NodeContext | None = None,
+        **overrides: Any,
+    ) -> None:
+        if isinstance(params, Params):
+            self.params = params.model_copy(update=overrides) if overrides else params
+        else:
+            self.params = self.Params(**{**dict(params or {}), **overrides})
+        self.ctx = context or NodeContext(name=type(self).__name__.lower())
+        self.setup()
+
+    # --- hooks a node may override ------------------------------------------------------
+    def setup(self) -> None:
+        """Allocate state from `self.params` (called by __init__ and by `reset`)."""
+
+    def process(self, port: str, msg: Message) -> Emitted:
+        """Handle one message that arrived on input `port`."""
+        raise NotImplementedError(f"{type(self).__name__} does not process input {port!r}")
+
+    def finish(self) -> Emitted:
+        """End of stream on every input: flush and return any last messages."""
+        return None
+
+    def reset(self) -> None:
+        """Forget all state (a tracker re-initialises its pose, a mapper clears the map)."""
+        self.setup()
+
+    def close(self) -> None:
+        """Release resources (files, windows); called once, after `finish` or on abort."""
+
+    def summary(self) -> dict[str, Any]:
+        """Extra figures for the run's summary.json (metrics, counters)."""
+        return {}
+
+    # --- introspection ------------------------------------------------------------------
+    @classmethod
+    def required(cls) -> tuple[str, ...]:
+        return tuple(cls.inputs) if cls.required_inputs is None else cls.required_inputs
+
+    @classmethod
+    def doc(cls) -> str:
+        return (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+
+
+class Processor(Node):
+    """A node with inputs and outputs (filters, trackers, mappers)."""
+
+    kind = "processor"
+
+
+class Sink(Node):
+    """A node with inputs only (writers, viewers, evaluators)."""
+
+    kind = "sink"
+    outputs: ClassVar[dict[str, type[Message]]] = {}
+
+
+class Source(Node):
+    """A node that produces messages on its own (drivers, readers, generators).
+
+    `rate_hz` is the sensor rate: in realtime mode the runtime paces emission by message
+    stamps (or by `rate_hz` when stamps do not advance); in lossless mode it runs as fast as
+    its consumers take.
+    """
+
+    kind = "source"
+    inputs: ClassVar[dict[str, type[Message]]] = {}
+
+    def generate(self) -> Iterator[Emitted]:
+        """Yield what to emit, one step at a time, until the source is exhausted."""
+        raise NotImplementedError
+
+    def process(self, port: str, msg: Message) -> Emitted:  # pragma: no cover - no inputs
+        raise NotImplementedError("sources have no inputs")
+
+
+def iter_emitted(emitted: Emitted) -> Iterator[tuple[str, Message]]:
+    """Normalise what a node returned into (port, message) pairs."""
+    if emitted is None:
+        return iter(())
+    if isinstance(emitted, Mapping):
+        return iter(emitted.items())
+    return iter(emitted)
