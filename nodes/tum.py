@@ -40,7 +40,9 @@ def format_pose_line(stamp: float, T: np.ndarray) -> str:
     return f"{stamp:.6f} " + " ".join(f"{x:.9f}" for x in se3.to_tum(T)) + "\n"
 
 
-def write_trajectory(path: str | Path, stamps: np.ndarray, poses: np.ndarray, header: str = "") -> None:
+def write_trajectory(
+    path: str | Path, stamps: np.ndarray, poses: np.ndarray, header: str = ""
+) -> None:
     """Write a whole TUM trajectory file."""
     with open(path, "w") as f:
         f.write(f"# {header or 'trajectory'}\n# timestamp tx ty tz qx qy qz qw\n")
