@@ -1,0 +1,90 @@
+"""What every tracker shares: ports, pose integration, tracking-lost checks, reset.
+
+A concrete tracker implements `estimate(frame)`, returning the camera motion since the
+previous frame (`T_prev_curr`) or None when it cannot tell; the base composes the pose,
+rejects implausible jumps, and emits a `Pose` plus the `PosedFrame` the mapper consumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import numpy as np
+from pydantic import Field
+
+from rvdslam.nodes import se3
+from rvdslam.runtime.messages import Pose, PosedFrame, RGBDFrame
+from rvdslam.runtime.node import Emitted, Params, Processor
+
+
+class Motion(NamedTuple):
+    """A tracker's answer for one frame."""
+
+    T_prev_curr: np.ndarray | None  # None: tracking lost for this frame
+    quality: float = float("nan")  # tracker-specific, documented by each tracker
+    covariance: np.ndarray | None = None  # 6x6, order x y z rx ry rz
+
+
+class TrackerParams(Params):
+    max_jump_m: float = Field(
+        0.10, gt=0, description="translation per frame above which a step is implausible [m]"
+    )
+    max_jump_deg: float = Field(
+        10.0, gt=0, description="rotation per frame above which a step is implausible [deg]"
+    )
+
+
+class Tracker(Processor):
+    """Base of every tracker: frames in, poses and posed frames out."""
+
+    Params = TrackerParams
+    inputs = {"frames": RGBDFrame}
+    outputs = {"poses": Pose, "frames": PosedFrame}
+
+    def setup(self) -> None:
+        self.T_map_camera = np.eye(4)
+        self.frames_seen = 0
+        self.frames_lost = 0
+
+    def estimate(self, frame: RGBDFrame) -> Motion:
+        """Camera motion from the previous frame to this one (first frame: identity)."""
+        raise NotImplementedError
+
+    def process(self, port: str, msg: RGBDFrame) -> Emitted:
+        motion = self.estimate(msg)
+        self.frames_seen += 1
+        ok = motion.T_prev_curr is not None and self._plausible(motion.T_prev_curr)
+        if ok:
+            self.T_map_camera = self.T_map_camera @ motion.T_prev_curr
+        else:
+            self.frames_lost += 1
+        T = self.T_map_camera.copy()
+        pose = Pose(
+            seq=msg.seq,
+            stamp=msg.stamp,
+            T=T,
+            covariance=motion.covariance,
+            tracking_ok=ok,
+            quality=float(motion.quality),
+            gt_pose=msg.gt_pose,
+        )
+        fields = {f.name: getattr(msg, f.name) for f in dataclasses.fields(RGBDFrame)}
+        posed = PosedFrame(**fields, pose=T, tracking_ok=ok, quality=float(motion.quality))
+        return {"poses": pose, "frames": posed}
+
+    def _plausible(self, T: np.ndarray) -> bool:
+        p = self.params
+        return bool(
+            np.all(np.isfinite(T))
+            and np.linalg.norm(T[:3, 3]) <= p.max_jump_m
+            and np.degrees(se3.rotation_angle(T)) <= p.max_jump_deg
+        )
+
+    def summary(self) -> dict[str, float]:
+        lost = self.frames_lost / self.frames_seen if self.frames_seen else 0.0
+        return {
+            "frames_tracked": self.frames_seen,
+            "frames_lost": self.frames_lost,
+            "lost_fraction": lost,
+        }
