@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import os
+import sys
 from functools import cache
 from importlib.metadata import entry_points
 
@@ -49,6 +51,8 @@ def resolve(type_name: str) -> type[Node]:
             f"did you mean {hint!r}?" if hint else "run `rvdslam nodes` for the list",
         )
     module_name, _, class_name = path.partition(":")
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.append(os.getcwd())  # user nodes next to the graph, as `python -m` would see them
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:

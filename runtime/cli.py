@@ -1,0 +1,333 @@
+"""The `rvdslam` command line: run, check, nodes, ctl, status, and the domain tools.
+
+Exit codes: 0 done, 1 a node failed or vanished, 2 the graph or the command line is wrong
+(nothing ran), 130 interrupted (outputs flushed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from rvdslam.runtime.graph import Graph, GraphError, load_graph
+
+EXIT_USAGE = 2
+console = Console(stderr=True, highlight=False, soft_wrap=True)
+log = logging.getLogger("rvdslam")
+
+# domain commands live with the nodes; the runtime only knows where to find them
+DOMAIN_COMMANDS = {
+    "scenario": "rvdslam.nodes.commands:scenario",
+    "record": "rvdslam.nodes.commands:record",
+    "eval": "rvdslam.nodes.commands:evaluate",
+    "view": "rvdslam.nodes.commands:view",
+}
+
+
+def _graph_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("graph", help="graph file (YAML), e.g. graphs/default.yaml")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="NODE.KEY=VALUE",
+        help="override a param (tracker.ctf_levels=5) or a node's type "
+        "(tracker.type=kiss_icp); repeatable",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("lossless", "realtime"),
+        help="flow control: every frame in order, or newest frame only",
+    )
+    p.add_argument("--machine", help="run only the nodes placed on this machine")
+
+
+def _endpoint_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--hosts", type=Path, help="YAML file: machine -> {listen: ENDPOINT, control: ENDPOINT}"
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="data endpoint to listen on, e.g. tcp/0.0.0.0:7447",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="data endpoint of another machine to connect to",
+    )
+    p.add_argument("--control-listen", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--control-connect", action="append", default=[], metavar="ENDPOINT")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rvdslam",
+        description="Pose and shape of a tumbling target from RGB-D: run graphs of typed nodes "
+        "connected over Eclipse Zenoh.",
+        epilog="Start with: rvdslam run graphs/default.yaml  |  rvdslam nodes  |  "
+        "rvdslam COMMAND --help",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "run",
+        help="run a graph and write a run folder",
+        description="Run a graph. Writes runs/<graph>/<timestamp>/ (or --out): "
+        "the resolved graph.yaml, the writers' outputs, summary.json and run.log.",
+    )
+    _graph_args(p)
+    _endpoint_args(p)
+    p.add_argument("--out", type=Path, help="run folder (default runs/<graph>/<timestamp>)")
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=None,
+        metavar="S",
+        help="give up if other machines' nodes have not appeared after S seconds",
+    )
+    p.add_argument(
+        "--drain",
+        type=float,
+        default=15.0,
+        metavar="S",
+        help="after a stop, seconds the graph may take to drain before abort (15)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--process", help=argparse.SUPPRESS)  # internal: a `process:` group worker
+
+    p = sub.add_parser("check", help="validate a graph without running it")
+    _graph_args(p)
+
+    p = sub.add_parser("nodes", help="list node types with their ports and params")
+    p.add_argument("name", nargs="?", help="show one node type in detail")
+
+    p = sub.add_parser(
+        "ctl",
+        help="send a lifecycle command to a running node",
+        description="Commands: start, pause, resume, reset, stop, status.",
+    )
+    p.add_argument("node")
+    p.add_argument("cmd", choices=("start", "pause", "resume", "reset", "stop", "status"))
+    p.add_argument("--graph", help="graph name, if several runs are active")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="control endpoint of a remote run",
+    )
+
+    p = sub.add_parser("status", help="live table of every running node")
+    p.add_argument("--graph")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--once", action="store_true", help="print one table and exit")
+    p.add_argument("--json", action="store_true", help="with --once: JSON instead of a table")
+
+    p = sub.add_parser("sweep", help="run a graph over a grid of params (see --help)")
+    p.add_argument("graph", help="graph file or sweep file")
+    p.add_argument("--grid", action="append", default=[], metavar="NODE.PARAM=A,B,C")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.KEY=VALUE")
+    p.add_argument("--out", type=Path, help="sweep folder (default runs/sweeps/<name>)")
+
+    for name, help_text in (
+        ("scenario", "render the synthetic scenario to a recording"),
+        ("record", "run a graph and record its frames"),
+        ("eval", "evaluate trajectory / mesh files against ground truth"),
+        ("view", "open a finished run's viewer recording"),
+    ):
+        p = sub.add_parser(name, help=help_text, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.command in DOMAIN_COMMANDS:
+        module, _, func = DOMAIN_COMMANDS[args.command].partition(":")
+        return int(getattr(importlib.import_module(module), func)(args.rest) or 0)
+    handler = globals()[f"cmd_{args.command}"]
+    try:
+        return int(handler(args) or 0)
+    except GraphError as exc:
+        report_graph_error(exc)
+        return EXIT_USAGE
+
+
+def report_graph_error(exc: GraphError) -> None:
+    n = len(exc.issues)
+    console.print(f"[red]error:[/] {exc.file}: {n} problem{'s' if n > 1 else ''}; nothing was run")
+    for issue in exc.issues:
+        console.print("  " + issue.format(exc.file), markup=False)
+
+
+def _load(args: argparse.Namespace) -> Graph:
+    graph = load_graph(args.graph, overrides=args.overrides, mode=args.mode, machine=args.machine)
+    for note in graph.notes:
+        console.print(f"note: {note}", markup=False)
+    return graph
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    graph = _load(args)
+    print(f"{args.graph}: ok - graph {graph.name!r}, {len(graph.nodes)} nodes, mode {graph.mode}")
+    return 0
+
+
+def _endpoints(args: argparse.Namespace, graph: Graph) -> dict[str, list[str]]:
+    """Endpoints for this process from --listen/--connect, the hosts file or `machines:`."""
+    ep = {
+        "listen": list(args.listen),
+        "connect": list(args.connect),
+        "control_listen": list(args.control_listen),
+        "control_connect": list(args.control_connect),
+    }
+    hosts: dict[str, Any] = dict(graph.machines)
+    if args.hosts:
+        import yaml
+
+        try:
+            hosts.update(yaml.safe_load(args.hosts.read_text()) or {})
+        except (OSError, yaml.YAMLError) as exc:
+            raise SystemExit(f"error: hosts file {args.hosts}: {exc}") from exc
+    if args.machine and hosts and args.process is None:
+        for name, h in hosts.items():
+            h = h or {}
+            data = (
+                [h["listen"]] if isinstance(h.get("listen"), str) else list(h.get("listen") or [])
+            )
+            ctl = (
+                [h["control"]]
+                if isinstance(h.get("control"), str)
+                else list(h.get("control") or [])
+            )
+            if name == args.machine:
+                ep["listen"] = ep["listen"] or data
+                ep["control_listen"] = ep["control_listen"] or ctl
+            else:
+                ep["connect"] += data
+                ep["control_connect"] += ctl
+    return ep
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.executor import Executor, RunOptions
+    from rvdslam.runtime.runs import attach_log, new_run_dir, save_resolved
+
+    graph = _load(args)
+    out = args.out or new_run_dir(graph.name, args.machine)
+    if args.process is None:
+        save_resolved(graph, out)
+        attach_log(out)
+        if not args.quiet:
+            console.print(f"run folder: {out}", markup=False)
+    opts = RunOptions(
+        out_dir=Path(out),
+        machine=args.machine,
+        process=args.process,
+        wait_s=args.wait if args.process is None else (args.wait or 60.0),
+        drain_s=args.drain,
+        quiet=args.quiet,
+        **_endpoints(args, graph),
+    )
+    code = Executor(graph, opts).run()
+    if args.process is None and not args.quiet:
+        _print_outcome(Path(out), code)
+    return code
+
+
+def _print_outcome(out: Path, code: int) -> None:
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        console.print(f"[red]no summary written in {out}[/]")
+        return
+    for failure in summary.get("failures", []):
+        console.print(f"[red]failure:[/] {failure}", markup=True)
+    console.print(
+        f"{summary['status']} in {summary['duration_s']:.1f} s (exit {code}); outputs in {out}",
+        markup=False,
+    )
+
+
+def cmd_nodes(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.nodeinfo import describe, overview
+    from rvdslam.runtime.registry import UnknownNodeType
+
+    try:
+        print(describe(args.name) if args.name else overview())
+    except UnknownNodeType as exc:
+        console.print(f"[red]error:[/] {exc}" + (f" ({exc.hint})" if exc.hint else ""))
+        return EXIT_USAGE
+    return 0
+
+
+def cmd_ctl(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.control import send_command
+
+    replies = send_command(args.node, args.cmd, graph=args.graph, connect=args.connect)
+    if not replies:
+        console.print(
+            f"[red]error:[/] no running node {args.node!r} answered"
+            + ("" if args.connect else " (is a run active on this host? `rvdslam status --once`)")
+        )
+        return 1
+    for r in replies:
+        print(
+            json.dumps(r)
+            if args.cmd == "status"
+            else f"{r.get('node')}: {r.get('command', args.cmd)} -> {r.get('state')}"
+            + ("" if r.get("ok", True) else f" (not applied: {r.get('error', 'busy')})")
+        )
+    return 0 if all(r.get("ok", True) for r in replies) else 1
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from rvdslam.runtime import telemetry
+    from rvdslam.runtime.control import client_session
+
+    session = client_session(args.connect)
+    try:
+        if args.once:
+            statuses = telemetry.collect(session, args.graph, seconds=1.5)
+            if args.json:
+                print(json.dumps(statuses, indent=2))
+            elif statuses:
+                Console().print(telemetry.table(statuses))
+            else:
+                print("no running nodes found")
+        else:
+            telemetry.watch(session, args.graph)
+    finally:
+        session.close()
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.sweep import run_sweep_cli
+
+    return run_sweep_cli(args)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    sys.exit(main())

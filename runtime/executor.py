@@ -1,0 +1,408 @@
+"""The executor: runs this process's share of a graph and supervises it to the end.
+
+One data session and one control session per process (control gets its own link so commands
+are never stuck behind saturated data, a head-of-line effect measured in DESIGN.md). Each
+node runs in its own thread; `process:` groups run as child processes of the main one;
+`machine:` nodes run where `rvdslam run --machine NAME` was started. A run ends when every
+local node has drained its inputs, on Ctrl-C / SIGTERM (sources stop, the rest drains), when a
+node fails, or when a node of another process or machine vanishes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from rvdslam.runtime import control, telemetry
+from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, data_key, free_tcp_endpoint, open_session
+from rvdslam.runtime.graph import Graph, NodeSpec
+from rvdslam.runtime.lifecycle import NodeRunner, State
+from rvdslam.runtime.node import NodeContext, Source
+
+log = logging.getLogger("rvdslam")
+
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+
+
+@dataclass
+class RunOptions:
+    """Where this process sits in the run."""
+
+    out_dir: Path
+    machine: str | None = None  # run only the nodes placed on this machine
+    process: str | None = None  # worker: run only this process group
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    control_listen: list[str] = field(default_factory=list)
+    control_connect: list[str] = field(default_factory=list)
+    wait_s: float | None = None  # how long to wait for other processes' nodes (None: forever)
+    drain_s: float = 15.0  # after a stop, how long the graph may drain before it is aborted
+    quiet: bool = False
+
+
+def token_key(graph: str, what: str, node: str) -> str:
+    return f"rvdslam/{graph}/@{what}/{node}"
+
+
+class Executor:
+    """Runs the nodes of `graph` that belong to this process; `run()` returns an exit code."""
+
+    def __init__(self, graph: Graph, opts: RunOptions) -> None:
+        self.graph, self.opts = graph, opts
+        self.local: list[NodeSpec] = [
+            n
+            for n in graph.nodes.values()
+            if (opts.machine is None or n.machine == opts.machine) and n.process == opts.process
+        ]
+        in_scope = [
+            n for n in graph.nodes.values() if opts.machine is None or n.machine == opts.machine
+        ]
+        self.child_groups = (
+            sorted({n.process for n in in_scope if n.process}) if opts.process is None else []
+        )
+        self.remote = [n.name for n in graph.nodes.values() if n not in self.local]
+        self.runners: dict[str, NodeRunner] = {}
+        self.failures: list[str] = []
+        self.interrupted = False
+        self._changed = threading.Condition()
+        self._alive: set[str] = set()
+        self._done: set[str] = set()
+        self._children: dict[str, subprocess.Popen] = {}
+        self._stopping_since: float | None = None
+        self._started_at = time.time()
+
+    # --- set-up -----------------------------------------------------------------------
+    def _open_sessions(self) -> None:
+        o = self.opts
+        if self.child_groups and not o.listen:
+            o.listen = [free_tcp_endpoint()]
+        if not o.control_listen:  # always reachable by `rvdslam ctl` and `rvdslam status`
+            o.control_listen = [free_tcp_endpoint()]
+        self.data = open_session(o.listen, o.connect)
+        self.ctl = open_session(o.control_listen, o.control_connect, shm=False)
+
+    def _build(self) -> None:
+        g = self.graph
+        for spec in self.local:
+            ctx = NodeContext(
+                name=spec.name,
+                graph=g.name,
+                mode=g.mode,
+                out_dir=self.opts.out_dir,
+                log=logging.getLogger(f"rvdslam.{spec.name}"),
+            )
+            node = spec.build(ctx)
+            group = InletGroup()
+            for port, i in spec.inputs.items():
+                key = data_key(g.name, i.source_node, i.source_port)
+                group.inlets[port] = Inlet(self.data, key, i.mode, i.queue, group.wake)
+            outlets = {
+                port: Outlet(
+                    self.data, data_key(g.name, spec.name, port), spec.compress.get(port, "none")
+                )
+                for port in spec.cls.outputs
+            }
+            paced = (
+                isinstance(node, Source)
+                and g.mode == "realtime"
+                and bool(getattr(node, "paced", True))
+            )
+            self.runners[spec.name] = NodeRunner(
+                spec.name, node, group, outlets, paced=paced, on_exit=self._on_runner_exit
+            )
+
+    def _declare_presence(self) -> None:
+        lv = self.data.liveliness()
+        self._tokens = [
+            lv.declare_token(token_key(self.graph.name, "node", n)) for n in self.runners
+        ]
+        # `@` chunks are verbatim in Zenoh: each kind of token needs its own subscriber
+        self._liveliness_subs = [
+            lv.declare_subscriber(
+                token_key(self.graph.name, what, "*"),
+                zenoh.handlers.Callback(self._on_liveliness, indirect=False),
+                history=True,
+            )
+            for what in ("node", "done")
+        ]
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        parts = str(sample.key_expr).split("/")
+        what, node = parts[-2], parts[-1]
+        with self._changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                (self._alive if what == "@node" else self._done).add(node)
+            elif what == "@node" and node in self._alive:
+                self._alive.discard(node)
+                if node not in self._done and node in self.remote and self._stopping_since is None:
+                    spec = self.graph.nodes.get(node)
+                    where = f" on machine {spec.machine!r}" if spec and spec.machine else ""
+                    self.failures.append(f"node {node!r}{where} vanished before it finished")
+                    self._force_eos_from(node)
+            self._changed.notify_all()
+
+    def _force_eos_from(self, node: str) -> None:
+        """Inputs fed by a vanished node will never see its end of stream: end them here."""
+        for r in self.runners.values():
+            with r.inlets.wake:
+                for inlet in r.inlets.inlets.values():
+                    if inlet.key.startswith(f"rvdslam/{self.graph.name}/{node}/"):
+                        inlet.eos = True
+                r.inlets.wake.notify_all()
+
+    def _spawn_children(self) -> None:
+        graph_file = self.opts.out_dir / "graph.yaml"
+        for group in self.child_groups:
+            cmd = [
+                sys.executable,
+                "-m",
+                "rvdslam.runtime.cli",
+                "run",
+                str(graph_file),
+                "--process",
+                group,
+                "--out",
+                str(self.opts.out_dir),
+                "--quiet",
+                *sum((["--connect", e] for e in self.opts.listen), []),
+                *sum((["--control-connect", e] for e in self.opts.control_listen), []),
+            ]
+            if self.opts.machine:
+                cmd += ["--machine", self.opts.machine]
+            self._children[group] = subprocess.Popen(cmd)
+
+    def _wait_for_remote(self) -> bool:
+        """Wait until every node of other processes/machines is declared and matched."""
+        if not self.remote:
+            return True
+        t0 = time.monotonic()
+        last_note = t0
+        with self._changed:
+            while True:
+                missing = [n for n in self.remote if n not in self._alive and n not in self._done]
+                if not missing:
+                    break
+                if self.interrupted or self.failures:
+                    return False
+                now = time.monotonic()
+                if self.opts.wait_s is not None and now - t0 > self.opts.wait_s:
+                    self.failures.append(f"timed out waiting for nodes: {', '.join(missing)}")
+                    return False
+                if any(p.poll() not in (None, 0) for p in self._children.values()):
+                    self.failures.append("a node process exited during start-up")
+                    return False
+                if now - last_note > 5 and not self.opts.quiet:
+                    where = sorted({self.graph.nodes[n].machine or "this host" for n in missing})
+                    log.warning(
+                        "waiting for nodes %s (on %s)", ", ".join(missing), ", ".join(where)
+                    )
+                    last_note = now
+                self._changed.wait(0.2)
+        # a consumer's declaration travels with its token; still confirm each link is matched
+        deadline = time.monotonic() + 5.0
+        for name, r in self.runners.items():
+            for port, outlet in r.outlets.items():
+                wanted = [c for c, _ in self.graph.consumers(name, port) if c in self.remote]
+                while wanted and not outlet.matched() and time.monotonic() < deadline:
+                    time.sleep(0.01)
+        return True
+
+    # --- running ------------------------------------------------------------------------
+    def _on_runner_exit(self, runner: NodeRunner) -> None:
+        with self._changed:
+            if runner.state == State.ERROR:
+                self.failures.append(f"node {runner.name!r} failed:\n{runner.error}")
+            self._done.add(runner.name)
+            self._changed.notify_all()
+        with contextlib.suppress(zenoh.ZError):
+            self._done_tokens.append(
+                self.data.liveliness().declare_token(
+                    token_key(self.graph.name, "done", runner.name)
+                )
+            )
+
+    def request_stop(self, reason: str | None = None) -> None:
+        """Graceful stop: sources end their streams; everything downstream drains."""
+        with self._changed:
+            if reason == "interrupt":
+                self.interrupted = True
+            if self._stopping_since is None:
+                self._stopping_since = time.monotonic()
+                for r in self.runners.values():
+                    if isinstance(r.node, Source):
+                        r.command("stop")
+            self._changed.notify_all()
+
+    def abort(self) -> None:
+        """Hard stop: every node leaves now (still flushing its writers)."""
+        for r in self.runners.values():
+            r.abort_requested = True
+            r.command("stop")
+            r.inlets.close()
+
+    def _supervise(self) -> None:
+        aborted = False
+        while True:
+            with self._changed:
+                running = [r for r in self.runners.values() if r.thread.is_alive()]
+                children = [p for p in self._children.values() if p.poll() is None]
+                if not running and not children:
+                    return
+                if self.failures and self._stopping_since is None:
+                    self._changed.release()
+                    try:
+                        self.request_stop("failure")
+                    finally:
+                        self._changed.acquire()
+                stopping = self._stopping_since
+                self._changed.wait(0.1)
+            if (
+                stopping is not None
+                and not aborted
+                and time.monotonic() - stopping > self.opts.drain_s
+            ):
+                log.warning("graph did not drain within %.0f s: aborting", self.opts.drain_s)
+                self.abort()
+                for p in children:
+                    p.terminate()
+                aborted = True
+            if stopping is not None and time.monotonic() - stopping > self.opts.drain_s + 10:
+                for p in children:
+                    p.kill()
+                return
+
+    def run(self) -> int:
+        self.opts.out_dir.mkdir(parents=True, exist_ok=True)
+        self._done_tokens: list[Any] = []
+        self._open_sessions()
+        stop_handlers = self._install_signals()
+        server = telem = None
+        try:
+            self._build()
+            self._declare_presence()
+            server = control.ControlServer(self.ctl, self.graph.name, self.runners)
+            telem = telemetry.Publisher(self.ctl, self.graph.name, self.runners)
+            control.register_active(self.graph.name, self.opts, list(self.runners))
+            self._spawn_children()
+            if self._wait_for_remote():
+                for r in sorted(self.runners.values(), key=lambda r: isinstance(r.node, Source)):
+                    r.start()
+                    r.command("start")
+            else:
+                self.abort()
+                for r in self.runners.values():
+                    r.start()
+            self._supervise()
+        finally:
+            self._restore_signals(stop_handlers)
+            for r in self.runners.values():
+                if r.thread.ident is not None:
+                    r.thread.join(timeout=2.0)
+            code = self._exit_code()
+            if telem:
+                telem.close()
+            self._write_summary(code)
+            if server:
+                server.close()
+            control.unregister_active()
+            self.ctl.close()
+            self.data.close()
+        return code
+
+    def _exit_code(self) -> int:
+        child_failed = any(p.returncode not in (0, None) for p in self._children.values())
+        if self.failures or child_failed:
+            return EXIT_FAILED
+        return EXIT_INTERRUPTED if self.interrupted else EXIT_OK
+
+    # --- signals ------------------------------------------------------------------------
+    def _install_signals(self) -> dict[int, Any]:
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        previous = {}
+        count = {"n": 0}
+
+        def handler(signum: int, frame: Any) -> None:
+            count["n"] += 1
+            if count["n"] == 1:
+                if not self.opts.quiet:
+                    log.warning("stopping: sources end, the graph drains (again to abort)")
+                self.request_stop("interrupt")
+                for p in self._children.values():
+                    if p.poll() is None:
+                        p.send_signal(signal.SIGTERM)
+            else:
+                self.abort()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handler)
+        return previous
+
+    def _restore_signals(self, previous: dict[int, Any]) -> None:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+    # --- summary ------------------------------------------------------------------------
+    def _write_summary(self, code: int) -> None:
+        nodes: dict[str, Any] = {}
+        for name, r in self.runners.items():
+            entry = r.status()
+            entry["type"] = self.graph.nodes[name].type
+            entry["process"] = self.opts.process
+            entry["machine"] = self.graph.nodes[name].machine
+            if r.error:
+                entry["traceback"] = r.error
+            try:
+                entry["summary"] = r.node.summary()
+            except Exception as exc:
+                entry["summary"] = {"error": f"summary() failed: {exc}"}
+            nodes[name] = entry
+        out = self.opts.out_dir
+        if self.opts.process is not None:
+            part = out / "processes" / f"{self.opts.process}.json"
+            part.parent.mkdir(exist_ok=True)
+            part.write_text(json.dumps({"nodes": nodes, "failures": self.failures}, default=str))
+            return
+        for group in self.child_groups:
+            part = out / "processes" / f"{group}.json"
+            if part.exists():
+                data = json.loads(part.read_text())
+                nodes.update(data["nodes"])
+                self.failures.extend(data.get("failures", []))
+            else:
+                self.failures.append(f"process {group!r} left no summary (it was killed?)")
+        status = (
+            "failed" if code == EXIT_FAILED else "interrupted" if self.interrupted else "completed"
+        )
+        metrics = {
+            n: e["summary"]["metrics"]
+            for n, e in nodes.items()
+            if isinstance(e.get("summary"), dict) and "metrics" in e["summary"]
+        }
+        summary = {
+            "graph": self.graph.name,
+            "mode": self.graph.mode,
+            "machine": self.opts.machine,
+            "status": status,
+            "exit_code": code,
+            "started": self._started_at,
+            "duration_s": round(time.time() - self._started_at, 3),
+            "failures": self.failures,
+            "nodes": nodes,
+            "metrics": metrics,
+        }
+        tmp = out / "summary.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2, default=str))
+        os.replace(tmp, out / "summary.json")

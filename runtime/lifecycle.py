@@ -1,0 +1,264 @@
+"""A node's life in the runtime: its thread, its state machine and its counters.
+
+States: idle -> running <-> paused -> stopped, or error. Commands (start, pause, resume,
+reset) arrive from the control plane on another thread; the node's own thread applies them
+between messages, so node code never needs a lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+from rvdslam.runtime.bus import InletGroup, Outlet
+from rvdslam.runtime.node import Emitted, Node, Source, iter_emitted
+
+
+class State(StrEnum):
+    IDLE = "idle"
+    RUNNING = "running"
+    PAUSED = "paused"
+    STOPPED = "stopped"
+    ERROR = "error"
+
+
+COMMANDS = ("start", "pause", "resume", "reset", "stop")
+
+
+@dataclass
+class Counters:
+    """What telemetry and summary.json report for a node."""
+
+    inputs: dict[str, int] = field(default_factory=dict)
+    outputs: dict[str, int] = field(default_factory=dict)
+    processed: int = 0
+    busy_s: float = 0.0
+    latency_s: float | None = None  # last message: now - capture time at the source
+    latency_max_s: float = 0.0
+    started: float | None = None
+    ended: float | None = None
+    resets: int = 0
+
+    def rate_hz(self) -> float:
+        if self.started is None or self.processed == 0:
+            return 0.0
+        span = (self.ended or time.time()) - self.started
+        return self.processed / span if span > 0 else 0.0
+
+
+class NodeRunner:
+    """Runs one node in its own thread, wired to its inlets and outlets."""
+
+    def __init__(
+        self,
+        name: str,
+        node: Node,
+        inlets: InletGroup,
+        outlets: dict[str, Outlet],
+        *,
+        paced: bool = False,
+        on_exit: Callable[[NodeRunner], None] = lambda r: None,
+    ) -> None:
+        self.name, self.node, self.inlets, self.outlets = name, node, inlets, outlets
+        self.paced = paced
+        self.state = State.IDLE
+        self.error: str | None = None
+        self.counters = Counters(
+            inputs={p: 0 for p in inlets.inlets}, outputs={p: 0 for p in outlets}
+        )
+        self._on_exit = on_exit
+        self._lock = threading.Condition()
+        self._pending: list[str] = []
+        self._started = threading.Event()
+        self._paused = False
+        self.stop_requested = False  # graceful: a source ends its stream, others drain
+        self.abort_requested = False  # hard: leave now, flush what is there
+        self._capture: float | None = None
+        self.thread = threading.Thread(target=self._main, name=f"node:{name}", daemon=True)
+
+    # --- control (any thread) -----------------------------------------------------------
+    def command(self, cmd: str) -> str:
+        """Apply a lifecycle command; returns the state after it (or the queued intent)."""
+        if cmd not in COMMANDS:
+            raise ValueError(f"unknown command {cmd!r}; use one of {', '.join(COMMANDS)}")
+        with self._lock:
+            if self.state in (State.STOPPED, State.ERROR) and cmd != "stop":
+                return self.state.value
+            if cmd == "start":
+                self._started.set()
+            elif cmd == "pause":
+                self._paused = True
+                if self.state == State.RUNNING:
+                    self.state = State.PAUSED
+            elif cmd == "resume":
+                self._paused = False
+                if self.state == State.PAUSED:
+                    self.state = State.RUNNING
+            elif cmd == "reset":
+                self._pending.append("reset")
+            elif cmd == "stop":
+                self.stop_requested = True
+                self._started.set()
+            self._lock.notify_all()
+            return self.state.value
+
+    def wait_applied(self, timeout: float) -> bool:
+        """Wait until queued commands (reset) have been applied by the node's thread."""
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while self._pending and time.monotonic() < deadline:
+                self._lock.wait(0.02)
+            return not self._pending
+
+    def start(self) -> None:
+        self.thread.start()
+
+    # --- the node's thread ----------------------------------------------------------------
+    def _main(self) -> None:
+        self._started.wait()
+        with self._lock:
+            if self.state == State.IDLE:
+                self.state = State.PAUSED if self._paused else State.RUNNING
+        self.counters.started = time.time()
+        try:
+            if isinstance(self.node, Source):
+                self._run_source(self.node)
+            else:
+                self._run_processor()
+            self._capture = None
+            last = self.node.finish()  # writers flush here, also on abort
+            if not self.abort_requested:
+                self._emit(last)
+            self._set(State.STOPPED)
+        except Exception:
+            self.error = traceback.format_exc()
+            self._set(State.ERROR)
+            self._finish_after_error()
+        finally:
+            self.counters.ended = time.time()
+            self.inlets.close()  # a stopped node must never hold its producers back
+            self._send_eos()
+            try:
+                self.node.close()
+            except Exception:
+                self.error = self.error or traceback.format_exc()
+            self._on_exit(self)
+
+    def _finish_after_error(self) -> None:
+        """After a crash, still give writers the chance to flush what they have."""
+        with contextlib.suppress(Exception):
+            self.node.finish()
+
+    def _set(self, state: State) -> None:
+        with self._lock:
+            self.state = state
+            self._lock.notify_all()
+
+    def _between_messages(self) -> bool:
+        """Apply commands and honour pause; False when the node should stop."""
+        with self._lock:
+            while True:
+                if self._pending:
+                    self._pending.clear()
+                    self.node.reset()
+                    self.counters.resets += 1
+                    self._lock.notify_all()
+                if self.abort_requested:
+                    return False
+                if not self._paused or self.stop_requested:
+                    return True
+                self._lock.wait(0.05)
+
+    def _run_source(self, node: Source) -> None:
+        t0: float | None = None
+        stamp0 = 0.0
+        rate = float(getattr(node, "rate_hz", 0) or 0)
+        for step, emitted in enumerate(node.generate()):
+            if not self._between_messages() or self.stop_requested:
+                break
+            pairs = list(iter_emitted(emitted))
+            if self.paced and pairs:
+                stamp = pairs[0][1].stamp
+                if t0 is None:
+                    t0, stamp0 = time.monotonic(), stamp
+                # recorded stamps set the pace; sources without stamps fall back to rate_hz
+                offset = stamp - stamp0 if stamp > stamp0 or not rate else step / rate
+                delay = t0 + offset - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            self._capture = time.time()
+            self._emit(pairs)
+            self.counters.processed += 1
+
+    def _run_processor(self) -> None:
+        while self._between_messages():
+            item = self.inlets.next(timeout=0.1)
+            if item is None:
+                if self.inlets.all_drained or self.abort_requested:
+                    return
+                continue
+            port, delivery = item
+            self.counters.inputs[port] += 1
+            self._capture = delivery.meta.get("cap")
+            t = time.perf_counter()
+            emitted = self.node.process(port, delivery.msg)
+            self._emit(emitted)
+            self.counters.busy_s += time.perf_counter() - t
+            self.counters.processed += 1
+            if self._capture is not None:
+                lat = time.time() - self._capture
+                self.counters.latency_s = lat
+                self.counters.latency_max_s = max(self.counters.latency_max_s, lat)
+
+    def _emit(self, emitted: Emitted) -> None:
+        for port, msg in iter_emitted(emitted):
+            outlet = self.outlets.get(port)
+            if outlet is None:
+                raise KeyError(f"node {self.name!r} emitted on undeclared output {port!r}")
+            outlet.send(msg, self._capture)
+            self.counters.outputs[port] += 1
+
+    def _send_eos(self) -> None:
+        for outlet in self.outlets.values():
+            with contextlib.suppress(Exception):
+                outlet.send_eos()
+
+    # --- telemetry ------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        c = self.counters
+        links = {
+            port: {
+                "from": inlet.key,
+                "received": inlet.stats.received,
+                "dropped": inlet.stats.dropped,
+                "emitted": inlet.stats.emitted,
+                "queue": inlet.depth,
+                "capacity": inlet.capacity,
+                "mode": inlet.mode,
+            }
+            for port, inlet in self.inlets.inlets.items()
+        }
+        return {
+            "node": self.name,
+            "type": type(self.node).__name__,
+            "state": self.state.value,
+            "in": sum(c.inputs.values()),
+            "out": sum(c.outputs.values()),
+            "inputs": dict(c.inputs),
+            "outputs": dict(c.outputs),
+            "rate_hz": round(c.rate_hz(), 3),
+            "queue": sum(i.depth for i in self.inlets.inlets.values()),
+            "drops": sum(i.stats.dropped for i in self.inlets.inlets.values()),
+            "latency_ms": None if c.latency_s is None else round(c.latency_s * 1000, 2),
+            "latency_max_ms": round(c.latency_max_s * 1000, 2),
+            "busy_s": round(c.busy_s, 4),
+            "resets": c.resets,
+            "links": links,
+            "error": self.error.strip().splitlines()[-1] if self.error else None,
+        }

@@ -1,0 +1,58 @@
+"""Human-readable descriptions of node types, for `rvdslam nodes [NAME]`."""
+
+from __future__ import annotations
+
+from pydantic.fields import FieldInfo
+
+from rvdslam.runtime.node import Node
+from rvdslam.runtime.registry import catalog, resolve
+
+
+def _bounds(f: FieldInfo) -> str:
+    out = []
+    for m in f.metadata:
+        for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
+            v = getattr(m, attr, None)
+            if v is not None:
+                out.append(f"{sym}{v}")
+    return " ".join(out)
+
+
+def _ports(ports: dict) -> str:
+    return ", ".join(f"{p}: {t.__name__}" for p, t in ports.items()) or "-"
+
+
+def describe(name: str) -> str:
+    """Ports and params of one node type."""
+    cls: type[Node] = resolve(name)
+    lines = [f"{name}  ({cls.__module__}:{cls.__name__}, {cls.kind})", f"  {cls.doc()}", ""]
+    required = cls.required()
+    ins = [
+        f"{p}: {t.__name__}" + ("" if p in required else " (optional)")
+        for p, t in cls.inputs.items()
+    ]
+    lines.append("  inputs:  " + (", ".join(ins) or "-"))
+    lines.append("  outputs: " + _ports(cls.outputs))
+    fields = cls.Params.model_fields
+    lines.append("  params:" + ("" if fields else " none"))
+    width = max((len(k) for k in fields), default=0)
+    for key, f in fields.items():
+        ann = getattr(f.annotation, "__name__", None) or str(f.annotation).replace("typing.", "")
+        extra = "  ".join(x for x in (_bounds(f), f.description or "") if x)
+        lines.append(f"    {key:<{width}}  {ann} = {f.default!r}  {extra}".rstrip())
+    return "\n".join(lines)
+
+
+def overview() -> str:
+    """One line per registered node type."""
+    rows = []
+    for short in catalog():
+        try:
+            cls = resolve(short)
+        except Exception as exc:  # a broken plug-in must not hide the others
+            rows.append(f"{short:<18} (cannot load: {exc})")
+            continue
+        rows.append(
+            f"{short:<18} {cls.kind:<9} in: {_ports(cls.inputs):<34} out: {_ports(cls.outputs):<34} {cls.doc()}"
+        )
+    return "\n".join(rows) + "\n\n`rvdslam nodes NAME` shows a node's params."
