@@ -262,7 +262,7 @@ def _print_outcome(out: Path, code: int) -> None:
         console.print(f"[red]no summary written in {out}[/]")
         return
     for failure in summary.get("failures", []):
-        console.print(f"[red]failure:[/] {failure}", markup=True)
+        console.print(f"[red]failure:[/] {failure['message']}", markup=True)
     console.print(
         f"{summary['status']} in {summary['duration_s']:.1f} s (exit {code}); outputs in {out}",
         markup=False,

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import psutil
 import zenoh
 
 from rvdslam.runtime import control, telemetry
@@ -74,7 +75,8 @@ class Executor:
         )
         self.remote = [n.name for n in graph.nodes.values() if n not in self.local]
         self.runners: dict[str, NodeRunner] = {}
-        self.failures: list[str] = []
+        self.failures: list[dict[str, Any]] = []  # {time, message}
+        self._rss_start = self._rss_peak = 0.0
         self.interrupted = False
         self._changed = threading.Condition()
         self._alive: set[str] = set()
@@ -149,9 +151,13 @@ class Executor:
                 if node not in self._done and node in self.remote and self._stopping_since is None:
                     spec = self.graph.nodes.get(node)
                     where = f" on machine {spec.machine!r}" if spec and spec.machine else ""
-                    self.failures.append(f"node {node!r}{where} vanished before it finished")
+                    self._fail(f"node {node!r}{where} vanished before it finished")
                     self._force_eos_from(node)
             self._changed.notify_all()
+
+    def _fail(self, message: str) -> None:
+        self.failures.append({"time": time.time(), "message": message})
+        log.error(message)
 
     def _force_eos_from(self, node: str) -> None:
         """Inputs fed by a vanished node will never see its end of stream: end them here."""
@@ -198,10 +204,10 @@ class Executor:
                     return False
                 now = time.monotonic()
                 if self.opts.wait_s is not None and now - t0 > self.opts.wait_s:
-                    self.failures.append(f"timed out waiting for nodes: {', '.join(missing)}")
+                    self._fail(f"timed out waiting for nodes: {', '.join(missing)}")
                     return False
                 if any(p.poll() not in (None, 0) for p in self._children.values()):
-                    self.failures.append("a node process exited during start-up")
+                    self._fail("a node process exited during start-up")
                     return False
                 if now - last_note > 5 and not self.opts.quiet:
                     where = sorted({self.graph.nodes[n].machine or "this host" for n in missing})
@@ -223,7 +229,7 @@ class Executor:
     def _on_runner_exit(self, runner: NodeRunner) -> None:
         with self._changed:
             if runner.state == State.ERROR:
-                self.failures.append(f"node {runner.name!r} failed:\n{runner.error}")
+                self._fail(f"node {runner.name!r} failed:\n{runner.error}")
             self._done.add(runner.name)
             self._changed.notify_all()
         with contextlib.suppress(zenoh.ZError):
@@ -252,9 +258,14 @@ class Executor:
             r.command("stop")
             r.inlets.close()
 
+    def _sample_memory(self) -> None:
+        rss = psutil.Process().memory_info().rss / 2**20
+        self._rss_peak = max(self._rss_peak, rss)
+
     def _supervise(self) -> None:
         aborted = False
         while True:
+            self._sample_memory()
             with self._changed:
                 running = [r for r in self.runners.values() if r.thread.is_alive()]
                 children = [p for p in self._children.values() if p.poll() is None]
@@ -296,6 +307,7 @@ class Executor:
             telem = telemetry.Publisher(self.ctl, self.graph.name, self.runners)
             control.register_active(self.graph.name, self.opts, list(self.runners))
             self._spawn_children()
+            self._rss_start = psutil.Process().memory_info().rss / 2**20
             if self._wait_for_remote():
                 for r in sorted(self.runners.values(), key=lambda r: isinstance(r.node, Source)):
                     r.start()
@@ -370,10 +382,19 @@ class Executor:
                 entry["summary"] = {"error": f"summary() failed: {exc}"}
             nodes[name] = entry
         out = self.opts.out_dir
+        memory = {
+            "rss_start_mb": round(self._rss_start, 1),
+            "rss_peak_mb": round(self._rss_peak, 1),
+        }
+        processes = {self.opts.process or "main": memory}
         if self.opts.process is not None:
             part = out / "processes" / f"{self.opts.process}.json"
             part.parent.mkdir(exist_ok=True)
-            part.write_text(json.dumps({"nodes": nodes, "failures": self.failures}, default=str))
+            part.write_text(
+                json.dumps(
+                    {"nodes": nodes, "failures": self.failures, "memory": memory}, default=str
+                )
+            )
             return
         for group in self.child_groups:
             part = out / "processes" / f"{group}.json"
@@ -381,8 +402,9 @@ class Executor:
                 data = json.loads(part.read_text())
                 nodes.update(data["nodes"])
                 self.failures.extend(data.get("failures", []))
+                processes[group] = data.get("memory", {})
             else:
-                self.failures.append(f"process {group!r} left no summary (it was killed?)")
+                self._fail(f"process {group!r} left no summary (it was killed?)")
         status = (
             "failed" if code == EXIT_FAILED else "interrupted" if self.interrupted else "completed"
         )
@@ -400,6 +422,7 @@ class Executor:
             "started": self._started_at,
             "duration_s": round(time.time() - self._started_at, 3),
             "failures": self.failures,
+            "processes": processes,
             "nodes": nodes,
             "metrics": metrics,
         }

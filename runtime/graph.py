@@ -26,7 +26,7 @@ MODES = ("lossless", "realtime")
 GRAPH_KEYS = ("name", "description", "mode", "queue", "machines", "nodes")
 NODE_KEYS = ("type", "params", "inputs", "machine", "process", "compress")
 INPUT_KEYS = ("from", "queue", "mode")
-DEFAULT_QUEUE = 4
+DEFAULT_QUEUE = 4  # lossless; a realtime input keeps only the newest message
 
 
 @dataclass
@@ -304,12 +304,14 @@ class _Validator:
                 path=("mode",),
                 hint=f"use one of {', '.join(MODES)}",
             )
-        queue = raw.get("queue", DEFAULT_QUEUE)
-        if not isinstance(queue, int) or isinstance(queue, bool) or queue < 1:
+        queue = raw.get("queue")  # None: per mode (lossless 4, realtime 1 = newest only)
+        if queue is not None and (
+            not isinstance(queue, int) or isinstance(queue, bool) or queue < 1
+        ):
             self.add(
                 f"queue must be a whole number >= 1, got {queue!r}", fld="queue", path=("queue",)
             )
-            queue = DEFAULT_QUEUE
+            queue = None
         machines = raw.get("machines") or {}
         if not isinstance(machines, dict):
             self.add(
@@ -544,7 +546,7 @@ class _Validator:
                 out[port] = codec
         return out
 
-    def _wire(self, specs: dict[str, NodeSpec], mode: str, queue: int) -> None:
+    def _wire(self, specs: dict[str, NodeSpec], mode: str, queue: int | None) -> None:
         for spec in specs.values():
             raw_inputs = spec._raw_inputs  # type: ignore[attr-defined]
             path = ("nodes", spec.name, "inputs")
@@ -585,7 +587,7 @@ class _Validator:
         port: str,
         wiring: Any,
         mode: str,
-        queue: int,
+        queue: int | None,
         path: tuple[str, ...],
     ) -> None:
         node, fld = spec.name, f"inputs.{port}"
@@ -615,6 +617,8 @@ class _Validator:
             in_queue = wiring.get("queue", queue)
             in_mode = wiring.get("mode", mode)
             wiring = wiring.get("from")
+        if in_queue is None:
+            in_queue = DEFAULT_QUEUE if in_mode == "lossless" else 1
         if not isinstance(in_queue, int) or isinstance(in_queue, bool) or in_queue < 1:
             self.add(
                 f"queue must be a whole number >= 1, got {in_queue!r}",

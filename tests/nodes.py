@@ -102,3 +102,16 @@ class PoseSink(Sink):
 
     def process(self, port: str, msg: Pose) -> Emitted:
         return None
+
+
+class CountingSink(Sink):
+    """Counts frames; takes no params (for type-switch tests)."""
+
+    inputs = {"frames": RGBDFrame}
+
+    def setup(self) -> None:
+        self.count = 0
+
+    def process(self, port: str, msg: RGBDFrame) -> Emitted:
+        self.count += 1
+        return None

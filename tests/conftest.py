@@ -1,0 +1,46 @@
+"""Shared fixtures: the repository root, the real data, and running graphs in real processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+REDKITCHEN = DATA / "redkitchen-50"
+CLI = [sys.executable, "-m", "rvdslam.runtime.cli"]
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+
+def write_graph(tmp_path: Path, text: str, name: str = "graph.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def rvdslam(*args: str, timeout: float = 240, **kw: Any) -> subprocess.CompletedProcess:
+    """Run the CLI in a real process from the repository root."""
+    return subprocess.run([*CLI, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def spawn(*args: str, **kw: Any) -> subprocess.Popen:
+    return subprocess.Popen([*CLI, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)
+
+
+def read_summary(out: Path) -> dict[str, Any]:
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture
+def redkitchen() -> Path:
+    if not REDKITCHEN.exists():
+        pytest.skip(f"real data not found at {REDKITCHEN}")
+    return REDKITCHEN

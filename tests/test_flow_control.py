@@ -1,0 +1,62 @@
+"""Lossless and realtime flow control with real Zenoh sessions, in one and in two processes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import read_summary, rvdslam, write_graph
+
+FRAMES = 2000
+
+
+def graph(mode: str, split: bool, rate_hz: float = 1000.0, delay_s: float = 0.002) -> str:
+    # the source costs nothing; the sink takes `delay_s` per 512x424 RGB-D frame (~1 MB)
+    process = ", process: consumer" if split else ""
+    return f"""\
+name: flow-{mode}
+mode: {mode}
+nodes:
+  cam: {{type: "tests.nodes:FrameSource", params: {{count: {FRAMES}, rate_hz: {rate_hz}}}}}
+  sink: {{type: "tests.nodes:SlowSink", inputs: {{frames: cam/frames}},
+          params: {{delay_s: {delay_s}}}{process}}}
+"""
+
+
+@pytest.mark.parametrize("split", [False, True], ids=["one-process", "two-processes"])
+def test_lossless_delivers_everything_in_order_with_bounded_memory(tmp_path: Path, split: bool) -> None:
+    out = tmp_path / "run"
+    res = rvdslam("run", str(write_graph(tmp_path, graph("lossless", split))), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    seen = json.loads((out / "seen.json").read_text())
+    assert seen == list(range(FRAMES))  # all of them, in order
+    s = read_summary(out)
+    link = s["nodes"]["sink"]["links"]["frames"]
+    assert link["received"] == FRAMES and link["dropped"] == 0 and link["emitted"] == FRAMES
+    assert s["nodes"]["cam"]["out"] == FRAMES
+    # ~2 GB streamed: the producer's memory must not follow (queues are bounded)
+    producer = s["processes"]["main"]
+    growth = producer["rss_peak_mb"] - producer["rss_start_mb"]
+    print(f"producer RSS growth over {FRAMES} frames: {growth:.1f} MB")
+    assert growth < 150, producer
+
+
+@pytest.mark.parametrize("split", [False, True], ids=["one-process", "two-processes"])
+def test_realtime_counts_every_drop_and_keeps_newest(tmp_path: Path, split: bool) -> None:
+    out = tmp_path / "run"
+    # source paced at 400 Hz, consumer at ~40 Hz: ten times slower
+    g = graph("realtime", split, rate_hz=400.0, delay_s=0.025)
+    res = rvdslam("run", str(write_graph(tmp_path, g)), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    seen = json.loads((out / "seen.json").read_text())
+    s = read_summary(out)
+    link = s["nodes"]["sink"]["links"]["frames"]
+    assert link["emitted"] == FRAMES == s["nodes"]["cam"]["out"]
+    assert link["received"] == len(seen)
+    assert link["received"] + link["dropped"] == link["emitted"]  # exactly: no silent drop
+    assert link["dropped"] > FRAMES // 2
+    assert all(b > a for a, b in zip(seen, seen[1:], strict=False))  # never an older frame
+    assert seen[-1] == FRAMES - 1  # the newest frame at the end is the one worked on
+    assert s["nodes"]["sink"]["drops"] == link["dropped"]
