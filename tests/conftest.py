@@ -27,12 +27,15 @@ def write_graph(tmp_path: Path, text: str, name: str = "graph.yaml") -> Path:
 
 def rvdslam(*args: str, timeout: float = 240, **kw: Any) -> subprocess.CompletedProcess:
     """Run the CLI in a real process from the repository root."""
-    return subprocess.run([*CLI, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, **kw)
+    return subprocess.run(
+        [*CLI, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout, **kw
+    )
 
 
 def spawn(*args: str, **kw: Any) -> subprocess.Popen:
-    return subprocess.Popen([*CLI, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kw)
+    return subprocess.Popen(
+        [*CLI, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )
 
 
 def read_summary(out: Path) -> dict[str, Any]:

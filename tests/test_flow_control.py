@@ -26,7 +26,9 @@ nodes:
 
 
 @pytest.mark.parametrize("split", [False, True], ids=["one-process", "two-processes"])
-def test_lossless_delivers_everything_in_order_with_bounded_memory(tmp_path: Path, split: bool) -> None:
+def test_lossless_delivers_everything_in_order_with_bounded_memory(
+    tmp_path: Path, split: bool
+) -> None:
     out = tmp_path / "run"
     res = rvdslam("run", str(write_graph(tmp_path, graph("lossless", split))), "--out", str(out))
     assert res.returncode == 0, res.stderr

@@ -1,0 +1,198 @@
+"""The rerun_viewer sink: a saved .rrd read back with Rerun's own API (rerun.chunk.RrdReader)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+import rerun as rr
+from pydantic import ValidationError
+
+from rvdslam.nodes import tum
+from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
+from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame, Status
+from rvdslam.runtime.node import NodeContext
+from rvdslam.runtime.registry import resolve
+
+DATA = Path("/work/shared/data/redkitchen-50")
+N = 12
+
+
+def frames(n: int = N) -> list[RGBDFrame]:
+    """The first n real frames, with ground truth; the 'raw' images are the unfiltered ones."""
+    stamps, gt = tum.read_trajectory(DATA / "groundtruth.txt")
+    out = []
+    for k in range(n):
+        name = f"{stamps[k]:.6f}.png"
+        depth = cv2.imread(str(DATA / "depth" / name), cv2.IMREAD_UNCHANGED)
+        color = cv2.cvtColor(cv2.imread(str(DATA / "rgb" / name)), cv2.COLOR_BGR2RGB)
+        filtered = depth.copy()
+        filtered[filtered > 2000] = 0
+        out.append(
+            RGBDFrame(
+                seq=k,
+                stamp=float(stamps[k]),
+                depth=filtered,
+                color=color,
+                fx=585.0,
+                fy=585.0,
+                cx=320.0,
+                cy=240.0,
+                gt_pose=gt[k],
+                raw_depth=depth,
+                raw_color=color,
+            )
+        )
+    return out
+
+
+def rows_per_entity(path: Path) -> Counter[str]:
+    """Number of logged (non-static) rows of every entity in a recording file."""
+    store = rr.chunk.RrdReader(path).stream().collect()
+    rows: Counter[str] = Counter()
+    for chunk in store.stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] += chunk.num_rows
+    return rows
+
+
+def run(tmp_path: Path, **params) -> tuple[RerunViewer, Path]:
+    node = RerunViewer(context=NodeContext(name="viewer", out_dir=tmp_path), **params)
+    sphere = o3d.geometry.TriangleMesh.create_sphere(radius=0.2, resolution=10)
+    for f in frames():
+        node.process("frames", f)
+        node.process(
+            "poses",
+            Pose(seq=f.seq, stamp=f.stamp, T=f.gt_pose @ np.eye(4), gt_pose=f.gt_pose),
+        )
+        node.process(
+            "status",
+            Status(seq=f.seq, stamp=f.stamp, node="tracker", values={"rate_hz": 30.0, "drops": 0}),
+        )
+        if f.seq % 4 == 3:  # a growing mesh, three times
+            node.process(
+                "mesh",
+                Mesh(
+                    seq=f.seq,
+                    stamp=f.stamp,
+                    vertices=np.asarray(sphere.vertices) * (1 + f.seq / 10),
+                    triangles=np.asarray(sphere.triangles),
+                    colors=np.full((len(sphere.vertices), 3), 0.5),
+                ),
+            )
+    node.finish()
+    node.close()
+    return node, tmp_path / "viewer.rrd"
+
+
+def test_registered_and_all_inputs_optional() -> None:
+    assert resolve("rerun_viewer") is RerunViewer
+    assert RerunViewer.required() == ()
+
+
+def test_saved_recording_reads_back(tmp_path: Path) -> None:
+    node, path = run(tmp_path)
+    assert path.is_file()
+    reader = rr.chunk.RrdReader(path)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    rows = rows_per_entity(path)
+    per_frame = {
+        "/world/camera/image": N,  # pinhole (frustum)
+        "/world/camera/image/color": N,
+        "/world/camera/image/depth": N,
+        "/input/color": N,
+        "/input/depth": N,
+        "/world/camera": N,  # estimated pose
+        "/world/trajectory": N,
+        "/world/ground_truth": N,  # once per frame although frames and poses both carry it
+        "/world/ground_truth_trajectory": N,
+        "/plots/tracking_ok": N,
+        "/plots/nodes/tracker/rate_hz": N,
+        "/plots/nodes/tracker/drops": N,
+    }
+    for entity, count in per_frame.items():
+        assert rows[entity] == count, entity
+    assert rows["/world/mesh"] == 3
+    assert "/plots/quality" not in rows  # NaN quality is not plotted
+    assert node.summary() == {
+        "mode": "save",
+        "target": str(path),
+        "frames": N,
+        "images": N,
+        "poses": N,
+        "gt_poses": N,
+        "meshes": 3,
+    }
+    # the static scene set-up
+    store = reader.stream().collect()
+    static = {c.entity_path for c in store.stream() if c.is_static}
+    assert {"/world", "/world/origin"} <= static
+
+
+def test_logged_values_survive(tmp_path: Path) -> None:
+    _, path = run(tmp_path)
+    store = rr.chunk.RrdReader(path).stream().collect()
+    by_entity = {}
+    for chunk in store.stream():
+        by_entity.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    cam = by_entity["/world/camera"][0]
+    frames_col = cam.column("frame").to_numpy()
+    np.testing.assert_array_equal(np.sort(frames_col), np.arange(N))
+    last = int(np.argmax(frames_col))
+    _, gt = tum.read_trajectory(DATA / "groundtruth.txt")
+    t = np.array(cam.column("Transform3D:translation")[last].as_py()).reshape(-1)
+    np.testing.assert_allclose(t, gt[N - 1][:3, 3], atol=1e-5)  # float32 in the file
+    strip = by_entity["/world/trajectory"][0]
+    lens = [len(s[0]) for s in strip.column("LineStrips3D:strips").to_pylist()]
+    assert sorted(lens) == list(range(1, N + 1))  # the trajectory grows by one per pose
+
+
+def test_image_every_thins_images_only(tmp_path: Path) -> None:
+    node, path = run(tmp_path, image_every=3)
+    rows = rows_per_entity(path)
+    assert rows["/world/camera/image/depth"] == N // 3
+    assert rows["/world/camera/image"] == N and rows["/world/camera"] == N
+    assert node.summary()["images"] == N // 3
+
+
+def test_serve_mode_gives_a_url(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    node = RerunViewer(context=NodeContext(out_dir=tmp_path), mode="serve", port=port)
+    node.process("poses", Pose(seq=0, stamp=0.0))
+    node.finish()
+    node.close()
+    assert str(port) in node.summary()["target"] and node.summary()["poses"] == 1
+    assert not (tmp_path / "viewer.rrd").exists()
+
+
+def test_blueprint_in_the_file_lays_out_the_views(tmp_path: Path) -> None:
+    node = RerunViewer(context=NodeContext(out_dir=tmp_path))
+    node.close()
+    reader = rr.chunk.RrdReader(tmp_path / "viewer.rrd")
+    views = {}
+    for chunk in reader.stream(store=reader.blueprints()[0]).collect().stream():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            name = batch.column("ViewBlueprint:display_name").to_pylist()[0][0]
+            views[name] = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
+    assert views == {
+        "scene": "3D",
+        "colour": "2D",
+        "depth": "2D",
+        "colour (raw)": "2D",
+        "depth (raw)": "2D",
+        "status": "TimeSeries",
+    }
+
+
+def test_unknown_mode_is_rejected() -> None:
+    with pytest.raises(ValidationError, match="mode"):
+        RerunViewer(mode="window")
