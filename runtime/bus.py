@@ -1,9 +1,12 @@
-"""The Zenoh bus: sessions, outlets (publishers) and inlets (subscribers with flow control).
+"""The bus: sessions, outlets (publishers) and inlets (subscribers with flow control).
 
-Every link goes through Zenoh, also inside one process. Flow control is built from Zenoh's own
-back-pressure: publishers use `CongestionControl.BLOCK`, and an inlet's callback runs in
-Zenoh's receiving thread (`indirect=False`) and blocks while its bounded queue is full
-(*lossless*), so the producer's `put` waits, across processes too. A *realtime* inlet never
+Every output is a Zenoh publication, so any topic can be tapped from another process or
+machine. Consumers in the same process get the message object itself (its arrays frozen
+read-only), which spares the serialisation and two copies per hop; remote consumers get it
+through Zenoh. Flow control is the same either way: a *lossless* inlet has a bounded queue
+and its producer waits while it is full - locally in `deliver`, remotely because publishers
+use `CongestionControl.BLOCK` and the subscriber callback runs in Zenoh's receiving thread
+(`indirect=False`) - so back-pressure reaches across processes. A *realtime* inlet never
 blocks: it keeps the newest message(s) and counts each one it overwrites.
 """
 
@@ -18,6 +21,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from rvdslam.runtime.codec import decode, encode, encode_control
@@ -58,6 +62,38 @@ class Delivery:
     meta: dict[str, Any]
 
 
+class LocalRouter:
+    """The inlets of this process by key, for direct in-process delivery."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._inlets: dict[str, list[Inlet]] = {}
+
+    def add(self, inlet: Inlet) -> None:
+        with self._lock:
+            self._inlets.setdefault(inlet.key, []).append(inlet)
+
+    def remove(self, inlet: Inlet) -> None:
+        with self._lock:
+            if inlet in self._inlets.get(inlet.key, []):
+                self._inlets[inlet.key].remove(inlet)
+
+    def inlets(self, key: str) -> list[Inlet]:
+        with self._lock:
+            return list(self._inlets.get(key, ()))
+
+
+LOCAL = LocalRouter()
+
+
+def freeze(msg: Message) -> Message:
+    """Make a message's arrays read-only: it is shared with every local consumer."""
+    for value in vars(msg).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return msg
+
+
 class Outlet:
     """Publishes one output port; numbers messages per link so drops can be counted."""
 
@@ -65,19 +101,29 @@ class Outlet:
         self.key = key
         self.compression = compression
         self._pub = session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.DATA,
+            allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
         )
         self.sent = 0
 
     def send(self, msg: Message, capture_wall: float | None) -> None:
         meta = {"lseq": self.sent, "cap": capture_wall, "sent": time.time()}
-        self._pub.put(encode(msg, meta, self.compression))
+        freeze(msg)
+        for inlet in LOCAL.inlets(self.key):
+            inlet.deliver(msg, meta)
+        if self._pub.matching_status.matching:  # encode only when someone remote listens
+            self._pub.put(encode(msg, meta, self.compression))
         self.sent += 1
 
     def send_eos(self) -> None:
+        for inlet in LOCAL.inlets(self.key):
+            inlet.deliver_eos(self.sent)
         self._pub.put(encode_control(EOS, {"count": self.sent}))
 
     def matched(self) -> bool:
+        """Whether a consumer in another process is subscribed."""
         return bool(self._pub.matching_status.matching)
 
     def close(self) -> None:
@@ -116,10 +162,13 @@ class Inlet:
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
         self._sub = session.declare_subscriber(
-            key, zenoh.handlers.Callback(self._on_sample, indirect=False)
+            key,
+            zenoh.handlers.Callback(self._on_sample, indirect=False),
+            allowed_origin=zenoh.Locality.REMOTE,
         )
+        LOCAL.add(self)
 
-    # --- Zenoh's thread -----------------------------------------------------------------
+    # --- producers' threads (Zenoh's receiving thread for remote ones) -----------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
             msg, header = decode(sample.payload.to_bytes())
@@ -129,14 +178,15 @@ class Inlet:
                 self.error = f"{self.key}: {exc}"
                 self._wake.notify_all()
             return
-        meta = header.get("meta", {})
+        if msg is None:
+            if header.get("control") == EOS:
+                self.deliver_eos(int(header.get("meta", {}).get("count", 0)))
+            return
+        self.deliver(msg, header.get("meta", {}))
+
+    def deliver(self, msg: Message, meta: dict[str, Any]) -> None:
+        """Queue one message; in lossless mode wait while the queue is full."""
         with self._wake:
-            if msg is None:
-                if header.get("control") == EOS:
-                    self.eos = True
-                    self.stats.emitted = max(self.stats.emitted, int(meta.get("count", 0)))
-                self._wake.notify_all()
-                return
             self.stats.emitted = max(self.stats.emitted, int(meta.get("lseq", 0)) + 1)
             if self.mode == "lossless":
                 while len(self._items) >= self.capacity and not self._closed:
@@ -147,6 +197,12 @@ class Inlet:
                 self._items.popleft()
                 self.stats.dropped += 1
             self._items.append(Delivery(msg, meta))
+            self._wake.notify_all()
+
+    def deliver_eos(self, count: int) -> None:
+        with self._wake:
+            self.eos = True
+            self.stats.emitted = max(self.stats.emitted, count)
             self._wake.notify_all()
 
     # --- the node's thread (call with the shared condition held) ------------------------
@@ -168,6 +224,7 @@ class Inlet:
 
     def close(self) -> None:
         """Stop accepting: releases a producer blocked on this inlet, then undeclares."""
+        LOCAL.remove(self)
         with self._wake:
             self._closed = True
             self._items.clear()

@@ -43,6 +43,8 @@ class Counters:
     latency_max_s: float = 0.0
     started: float | None = None
     ended: float | None = None
+    first_at: float | None = None  # wall time the first message was handled
+    last_at: float | None = None  # ... and the last one
     resets: int = 0
 
     def rate_hz(self) -> float:
@@ -194,7 +196,7 @@ class NodeRunner:
                     time.sleep(delay)
             self._capture = time.time()
             self._emit(pairs)
-            self.counters.processed += 1
+            self._count()
 
     def _run_processor(self) -> None:
         while self._between_messages():
@@ -210,11 +212,17 @@ class NodeRunner:
             emitted = self.node.process(port, delivery.msg)
             self._emit(emitted)
             self.counters.busy_s += time.perf_counter() - t
-            self.counters.processed += 1
+            self._count()
             if self._capture is not None:
                 lat = time.time() - self._capture
                 self.counters.latency_s = lat
                 self.counters.latency_max_s = max(self.counters.latency_max_s, lat)
+
+    def _count(self) -> None:
+        c = self.counters
+        c.processed += 1
+        c.last_at = time.time()
+        c.first_at = c.first_at or c.last_at
 
     def _emit(self, emitted: Emitted) -> None:
         for port, msg in iter_emitted(emitted):
@@ -258,6 +266,8 @@ class NodeRunner:
             "latency_ms": None if c.latency_s is None else round(c.latency_s * 1000, 2),
             "latency_max_ms": round(c.latency_max_s * 1000, 2),
             "busy_s": round(c.busy_s, 4),
+            "first_at": c.first_at,
+            "last_at": c.last_at,
             "resets": c.resets,
             "links": links,
             "error": self.error.strip().splitlines()[-1] if self.error else None,
