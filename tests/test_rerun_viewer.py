@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 from collections import Counter
 from pathlib import Path
 
@@ -159,12 +160,37 @@ def test_image_every_thins_images_only(tmp_path: Path) -> None:
     assert node.summary()["images"] == N // 3
 
 
-def test_serve_mode_gives_a_url(tmp_path: Path) -> None:
-    import socket
+def test_reset_clears_the_trajectory(tmp_path: Path) -> None:
+    node = RerunViewer(context=NodeContext(out_dir=tmp_path))
+    node.reset()  # before anything was logged: nothing to clear, nothing opened
+    for k in range(3):
+        node.process("poses", Pose(seq=k, stamp=k / 30))
+    node.reset()
+    node.process("poses", Pose(seq=3, stamp=0.1))
+    node.finish()
+    node.close()
+    store = rr.chunk.RrdReader(tmp_path / "viewer.rrd").stream().collect()
+    lengths, clears = [], 0
+    for chunk in store.stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/world/trajectory" and "Clear:is_recursive" in batch.schema.names:
+            clears += chunk.num_rows
+        elif chunk.entity_path == "/world/trajectory":
+            col = batch.column("LineStrips3D:strips").to_pylist()
+            lengths += [len(s[0]) for s in col if s]
+    assert sorted(lengths) == [1, 1, 2, 3]  # after the reset the strip starts again
+    assert clears == 1
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+
+def test_jpeg_colour_is_smaller_and_still_one_per_frame(tmp_path: Path) -> None:
+    _, raw = run(tmp_path / "raw")
+    _, jpeg = run(tmp_path / "jpeg", jpeg_quality=80)
+    assert rows_per_entity(jpeg)["/world/camera/image/color"] == N
+    assert jpeg.stat().st_size < 0.8 * raw.stat().st_size
+
+
+def test_serve_mode_gives_a_url(tmp_path: Path) -> None:
+    port = free_port()
     node = RerunViewer(context=NodeContext(out_dir=tmp_path), mode="serve", port=port)
     node.process("poses", Pose(seq=0, stamp=0.0))
     node.finish()
@@ -173,8 +199,17 @@ def test_serve_mode_gives_a_url(tmp_path: Path) -> None:
     assert not (tmp_path / "viewer.rrd").exists()
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_blueprint_in_the_file_lays_out_the_views(tmp_path: Path) -> None:
     node = RerunViewer(context=NodeContext(out_dir=tmp_path))
+    node.close()
+    assert not (tmp_path / "viewer.rrd").exists()  # nothing opened before the first message
+    node.finish()  # an empty run still leaves its (empty) recording
     node.close()
     reader = rr.chunk.RrdReader(tmp_path / "viewer.rrd")
     views = {}

@@ -1,0 +1,152 @@
+"""Evaluator: trajectory and mesh metrics against ground truth, live and at the end of a run."""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from rvdslam.nodes import evaluate, metrics
+from rvdslam.runtime.messages import Mesh, Pose
+from rvdslam.runtime.node import Emitted, Params, Sink
+
+
+class EvaluatorParams(Params):
+    gt_mesh: str = Field(
+        "", description="ground-truth mesh file in the ground-truth poses' frame; '' = none"
+    )
+    tolerance_m: float = Field(
+        0.005, gt=0, le=1.0, description="distance for completeness and precision [m]"
+    )
+    rpe_delta_frames: int = Field(1, ge=1, description="RPE pair distance in frames [frames]")
+    rpe_delta_s: float = Field(1.0, gt=0, description="RPE pair distance in time [s]")
+    alignment: Literal["se3", "sim3", "origin", "none"] = Field(
+        "se3", description="how the estimate is aligned to ground truth before ATE [-]"
+    )
+    samples: int = Field(
+        20000, ge=100, le=2_000_000, description="surface points sampled per mesh [points]"
+    )
+    path: str = Field("metrics.json", description="file for the final metrics; '' = none")
+
+
+class Evaluator(Sink):
+    """ATE, RPE, end drift, tracking loss and mesh accuracy/completeness against ground truth.
+
+    Ground truth comes with the poses (`Pose.gt_pose`, set when the source had it); the mesh
+    input is optional and only the latest mesh counts. Running figures (tracking loss, RPE of
+    the last step, error of the motion since the first pose) are updated on every pose; the
+    full set is computed at the end of the stream, returned by `summary()` and written to
+    `metrics.json`. Without ground truth the summary says so.
+    """
+
+    Params = EvaluatorParams
+    inputs = {"poses": Pose, "mesh": Mesh}
+    required_inputs = ("poses",)
+
+    def setup(self) -> None:
+        self.stamps: list[float] = []
+        self.est: list[np.ndarray] = []
+        self.gt: list[np.ndarray | None] = []
+        self.ok: list[bool] = []
+        self.mesh: Mesh | None = None
+        self.meshes = 0
+        self.report: dict[str, Any] | None = None
+        self.gt_mesh: tuple[np.ndarray, np.ndarray] | None = None
+        if self.params.gt_mesh:
+            self.gt_mesh = evaluate.read_mesh(self.ctx.path(self.params.gt_mesh))
+
+    # --- input -------------------------------------------------------------------------------
+    def process(self, port: str, msg: Pose | Mesh) -> Emitted:
+        if port == "poses":
+            assert isinstance(msg, Pose)
+            self.stamps.append(float(msg.stamp))
+            self.est.append(np.array(msg.T, dtype=float))
+            self.gt.append(None if msg.gt_pose is None else np.array(msg.gt_pose, dtype=float))
+            self.ok.append(bool(msg.tracking_ok))
+        elif port == "mesh":
+            assert isinstance(msg, Mesh)
+            self.mesh = msg
+            self.meshes += 1
+        return None
+
+    def running(self) -> dict[str, Any]:
+        """Cheap figures of what arrived so far (no alignment, no mesh distances)."""
+        out: dict[str, Any] = {
+            "poses": len(self.est),
+            "poses_with_gt": sum(g is not None for g in self.gt),
+            "meshes": self.meshes,
+        }
+        if self.ok:
+            out["lost_fraction"] = metrics.tracking_loss(np.array(self.ok)).lost_fraction
+        idx = [i for i, g in enumerate(self.gt) if g is not None]
+        if len(idx) >= 2:
+            gt = np.array([self.gt[i] for i in (idx[0], idx[-2], idx[-1])])
+            est = np.array([self.est[i] for i in (idx[0], idx[-2], idx[-1])])
+            t, r = metrics.relative_errors(gt, est, np.array([[1, 2], [0, 2]]))
+            out["last_step_trans_m"], out["last_step_rot_deg"] = float(t[0]), float(r[0])
+            out["since_first_trans_m"], out["since_first_rot_deg"] = float(t[1]), float(r[1])
+        return out
+
+    # --- end of stream -------------------------------------------------------------------------
+    def finish(self) -> Emitted:
+        self.report = self.evaluate()
+        if self.params.path:
+            out = self.ctx.path(self.params.path)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps(self.report, indent=2) + "\n")
+        return None
+
+    def evaluate(self) -> dict[str, Any]:
+        """The full metrics of everything received."""
+        p = self.params
+        report = evaluate.empty_report()
+        idx = [i for i, g in enumerate(self.gt) if g is not None]
+        report["ground_truth"] = bool(idx)
+        report["poses"], report["poses_with_gt"], report["meshes"] = (
+            len(self.est),
+            len(idx),
+            self.meshes,
+        )
+        if self.ok:
+            report["headline"]["lost_fraction"] = metrics.tracking_loss(
+                np.array(self.ok)
+            ).lost_fraction
+        alignment = None
+        if idx:
+            report, alignment = evaluate.trajectory_report(
+                np.array([self.stamps[i] for i in idx]),
+                np.array([self.gt[i] for i in idx]),
+                np.array([self.est[i] for i in idx]),
+                tracking_ok=np.array(self.ok),
+                alignment=p.alignment,
+                rpe_delta_frames=p.rpe_delta_frames,
+                rpe_delta_s=p.rpe_delta_s,
+                report=report,
+            )
+        elif self.est:
+            report["notes"].append("no ground truth in the poses: trajectory metrics skipped")
+        else:
+            report["notes"].append("no pose received")
+        if self.gt_mesh is None:
+            if self.mesh is not None:
+                report["notes"].append("no gt_mesh given: reconstruction metrics skipped")
+        elif self.mesh is None:
+            report["notes"].append("no mesh received: reconstruction metrics skipped")
+        else:
+            evaluate.mesh_report(
+                self.mesh.vertices,
+                self.mesh.triangles,
+                *self.gt_mesh,
+                alignment=alignment,
+                tolerance_m=p.tolerance_m,
+                samples=p.samples,
+                report=report,
+            )
+        return report
+
+    def summary(self) -> dict[str, Any]:
+        if self.report is None:
+            return {"final": False, **self.running()}
+        return {"final": True, **self.report}
