@@ -148,25 +148,30 @@ class Inlet:
 
     def __init__(
         self,
-        session: zenoh.Session,
+        session: zenoh.Session | None,
         key: str,
         mode: str,
         queue: int,
         wake: threading.Condition,
+        *,
+        ends_stream: bool = True,
     ) -> None:
         self.key, self.mode, self.capacity = key, mode, max(1, queue)
+        self.ends_stream = ends_stream  # False: an auxiliary feed that never ends (telemetry)
         self.stats = InletStats()
         self.eos = False
         self.error: str | None = None
         self._items: deque[Delivery] = deque()
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
-        self._sub = session.declare_subscriber(
-            key,
-            zenoh.handlers.Callback(self._on_sample, indirect=False),
-            allowed_origin=zenoh.Locality.REMOTE,
-        )
-        LOCAL.add(self)
+        self._sub = None
+        if session is not None:  # None: fed by its owner through `deliver` only
+            self._sub = session.declare_subscriber(
+                key,
+                zenoh.handlers.Callback(self._on_sample, indirect=False),
+                allowed_origin=zenoh.Locality.REMOTE,
+            )
+            LOCAL.add(self)
 
     # --- producers' threads (Zenoh's receiving thread for remote ones) -----------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -229,8 +234,9 @@ class Inlet:
             self._closed = True
             self._items.clear()
             self._wake.notify_all()
-        with contextlib.suppress(zenoh.ZError):
-            self._sub.undeclare()
+        if self._sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                self._sub.undeclare()
 
 
 @dataclass
@@ -258,7 +264,7 @@ class InletGroup:
 
     @property
     def all_drained(self) -> bool:
-        return all(i.drained for i in self.inlets.values())
+        return all(i.drained for i in self.inlets.values() if i.ends_stream)
 
     def close(self) -> None:
         for inlet in self.inlets.values():

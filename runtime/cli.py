@@ -25,10 +25,10 @@ log = logging.getLogger("rvdslam")
 
 # domain commands live with the nodes; the runtime only knows where to find them
 DOMAIN_COMMANDS = {
-    "scenario": "rvdslam.nodes.commands:scenario",
-    "record": "rvdslam.nodes.commands:record",
-    "eval": "rvdslam.nodes.commands:evaluate",
-    "view": "rvdslam.nodes.commands:view",
+    "scenario": "rvdslam.nodes.commands.scenario:main",
+    "record": "rvdslam.nodes.commands.record:main",
+    "eval": "rvdslam.nodes.commands.evaluate:main",
+    "view": "rvdslam.nodes.commands.view:main",
 }
 
 
@@ -312,7 +312,7 @@ def cmd_status(args: argparse.Namespace) -> int:
             if args.json:
                 print(json.dumps(statuses, indent=2))
             elif statuses:
-                Console().print(telemetry.table(statuses))
+                Console(width=None if sys.stdout.isatty() else 160).print(telemetry.table(statuses))
             else:
                 print("no running nodes found")
         else:

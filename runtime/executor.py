@@ -28,7 +28,7 @@ import zenoh
 
 from rvdslam.runtime import control, telemetry
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, data_key, free_tcp_endpoint, open_session
-from rvdslam.runtime.graph import Graph, NodeSpec
+from rvdslam.runtime.graph import TELEMETRY, Graph, NodeSpec
 from rvdslam.runtime.lifecycle import NodeRunner, State
 from rvdslam.runtime.node import NodeContext, Source
 
@@ -82,6 +82,7 @@ class Executor:
         self._alive: set[str] = set()
         self._done: set[str] = set()
         self._children: dict[str, subprocess.Popen] = {}
+        self._feeds: list[telemetry.Feed] = []
         self._stopping_since: float | None = None
         self._started_at = time.time()
 
@@ -108,8 +109,13 @@ class Executor:
             node = spec.build(ctx)
             group = InletGroup()
             for port, i in spec.inputs.items():
-                key = data_key(g.name, i.source_node, i.source_port)
-                group.inlets[port] = Inlet(self.data, key, i.mode, i.queue, group.wake)
+                if i.source_node == TELEMETRY:  # every node's status, fed from the control plane
+                    inlet = Inlet(None, TELEMETRY, "realtime", 256, group.wake, ends_stream=False)
+                    self._feeds.append(telemetry.Feed(self.ctl, g.name, inlet))
+                else:
+                    key = data_key(g.name, i.source_node, i.source_port)
+                    inlet = Inlet(self.data, key, i.mode, i.queue, group.wake)
+                group.inlets[port] = inlet
             outlets = {
                 port: Outlet(
                     self.data, data_key(g.name, spec.name, port), spec.compress.get(port, "none")
@@ -323,6 +329,8 @@ class Executor:
                 if r.thread.ident is not None:
                     r.thread.join(timeout=2.0)
             code = self._exit_code()
+            for feed in self._feeds:
+                feed.close()
             if telem:
                 telem.close()
             self._write_summary(code)

@@ -18,7 +18,7 @@ import yaml
 from pydantic import ValidationError
 
 from rvdslam.runtime.codec import COMPRESSIONS
-from rvdslam.runtime.messages import is_compatible
+from rvdslam.runtime.messages import Status, is_compatible
 from rvdslam.runtime.node import Node, Params, Source
 from rvdslam.runtime.registry import UnknownNodeType, resolve, suggest
 
@@ -26,6 +26,7 @@ MODES = ("lossless", "realtime")
 GRAPH_KEYS = ("name", "description", "mode", "queue", "machines", "nodes")
 NODE_KEYS = ("type", "params", "inputs", "machine", "process", "compress")
 INPUT_KEYS = ("from", "queue", "mode")
+TELEMETRY = "@telemetry"  # an input wired here receives every node's Status, about once a second
 DEFAULT_QUEUE = 4  # lossless; a realtime input keeps only the newest message
 
 
@@ -96,7 +97,9 @@ class Graph:
             if n.inputs:
                 entry["inputs"] = {
                     p: {
-                        "from": f"{i.source_node}/{i.source_port}",
+                        "from": i.source_node
+                        if i.source_node == TELEMETRY
+                        else f"{i.source_node}/{i.source_port}",
                         "queue": i.queue,
                         "mode": i.mode,
                     }
@@ -114,6 +117,7 @@ class Graph:
         return out
 
     def consumers(self, node: str, port: str) -> list[tuple[str, str]]:
+        """The (node, input) pairs fed by one output."""
         return [
             (n.name, p)
             for n in self.nodes.values()
@@ -636,6 +640,18 @@ class _Validator:
                 hint=f"use one of {', '.join(MODES)}",
             )
             return
+        if wiring == TELEMETRY:
+            if not issubclass(Status, spec.cls.inputs[port]):
+                self.add(
+                    f"{TELEMETRY} carries Status but {port!r} takes "
+                    f"{spec.cls.inputs[port].__name__}",
+                    node=node,
+                    fld=fld,
+                    path=path,
+                )
+                return
+            spec.inputs[port] = InputSpec(TELEMETRY, "", in_queue, "realtime")
+            return
         if not isinstance(wiring, str) or wiring.count("/") != 1:
             self.add(
                 f"expected NODE/PORT, got {wiring!r}",
@@ -690,6 +706,8 @@ class _Validator:
             state[name] = 1
             stack.append(name)
             for i in specs[name].inputs.values():
+                if i.source_node == TELEMETRY:
+                    continue
                 if state.get(i.source_node) == 1:
                     return stack[stack.index(i.source_node) :] + [i.source_node]
                 if i.source_node not in state and (cycle := visit(i.source_node)):

@@ -17,7 +17,9 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from rvdslam.runtime.bus import Inlet
 from rvdslam.runtime.lifecycle import NodeRunner
+from rvdslam.runtime.messages import Status
 
 PERIOD_S = 1.0
 
@@ -50,6 +52,26 @@ class Publisher:
         self.publish()
         for p in self._pubs.values():
             p.undeclare()
+
+
+class Feed:
+    """Turns every node's published status into `Status` messages for an `@telemetry` input."""
+
+    def __init__(self, session: zenoh.Session, graph: str, inlet: Inlet) -> None:
+        self.inlet = inlet
+        self._sub = session.declare_subscriber(status_key(graph, "*"), self._on_status)
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            s = json.loads(sample.payload.to_string())
+        except ValueError:
+            return
+        t = float(s.get("time", time.time()))
+        msg = Status(stamp=t, node=str(s.get("node", "")), state=str(s.get("state", "")), values=s)
+        self.inlet.deliver(msg, {"lseq": 0, "cap": None, "sent": t})
+
+    def close(self) -> None:
+        self._sub.undeclare()
 
 
 def collect(session: zenoh.Session, graph: str | None, seconds: float) -> dict[str, dict[str, Any]]:

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import numpy as np
 from pydantic import Field
 
-from rvdslam.runtime.messages import Pose, RGBDFrame
+from rvdslam.runtime.messages import Pose, RGBDFrame, Status
 from rvdslam.runtime.node import Emitted, Params, Processor, Sink, Source
 
 
@@ -114,4 +114,25 @@ class CountingSink(Sink):
 
     def process(self, port: str, msg: RGBDFrame) -> Emitted:
         self.count += 1
+        return None
+
+
+class StatusRecorder(Sink):
+    """Writes the node names and states of the statuses it receives (for telemetry tests)."""
+
+    class Params(Params):
+        path: str = "statuses.json"
+
+    inputs = {"status": Status, "frames": RGBDFrame}
+
+    def setup(self) -> None:
+        self.statuses: list[list] = []
+
+    def process(self, port: str, msg) -> Emitted:
+        if port == "status":
+            self.statuses.append([msg.node, msg.state, msg.values.get("out", 0)])
+        return None
+
+    def finish(self) -> Emitted:
+        self.ctx.path(self.params.path).write_text(json.dumps(self.statuses))
         return None

@@ -1,0 +1,47 @@
+"""Telemetry: statuses about once a second, the `rvdslam status` table, and `@telemetry` inputs."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from tests.conftest import read_summary, rvdslam, spawn, write_graph
+
+GRAPH = """\
+name: telemetry-test
+mode: realtime
+nodes:
+  cam: {type: "tests.nodes:FrameSource", params: {count: 150, rate_hz: 25}}
+  sink: {type: "tests.nodes:SlowSink", inputs: {frames: cam/frames}}
+  watcher: {type: "tests.nodes:StatusRecorder", inputs: {status: "@telemetry", frames: cam/frames}}
+"""
+
+
+def test_status_table_and_telemetry_input(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = spawn("run", str(write_graph(tmp_path, GRAPH)), "--out", str(out))
+    try:
+        time.sleep(1.5)
+        res = rvdslam("status", "--once", "--json", "--graph", "telemetry-test", timeout=30)
+        assert res.returncode == 0, res.stderr
+        statuses = json.loads(res.stdout)
+        assert {"telemetry-test/cam", "telemetry-test/sink", "telemetry-test/watcher"} <= set(
+            statuses
+        )
+        assert statuses["telemetry-test/cam"]["state"] in ("running", "stopped")
+        for key in ("in", "out", "rate_hz", "queue", "drops", "latency_ms", "error"):
+            assert key in statuses["telemetry-test/sink"]
+        table = rvdslam("status", "--once", "--graph", "telemetry-test", timeout=30)
+        assert "telemetry-test/sink" in table.stdout and "rate Hz" in table.stdout
+        assert proc.wait(timeout=60) == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    seen = json.loads((out / "statuses.json").read_text())
+    nodes = {n for n, _, _ in seen}
+    assert {"cam", "sink"} <= nodes
+    cam_out = [o for n, _, o in seen if n == "cam"]
+    assert cam_out == sorted(cam_out) and cam_out[-1] > 0  # counters advance
+    assert read_summary(out)["nodes"]["watcher"]["links"]["status"]["received"] == len(seen)
