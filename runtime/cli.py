@@ -157,14 +157,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if argv and argv[0] in DOMAIN_COMMANDS:  # they parse their own arguments (and --help)
+        module, _, func = DOMAIN_COMMANDS[argv[0]].partition(":")
+        try:
+            return int(getattr(importlib.import_module(module), func)(argv[1:]) or 0)
+        except GraphError as exc:
+            report_graph_error(exc)
+            return EXIT_USAGE
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
-    if args.command in DOMAIN_COMMANDS:
-        module, _, func = DOMAIN_COMMANDS[args.command].partition(":")
-        return int(getattr(importlib.import_module(module), func)(args.rest) or 0)
+    if args.verbose:
+        logging.getLogger().setLevel(logging.DEBUG)
     handler = globals()[f"cmd_{args.command}"]
     try:
         return int(handler(args) or 0)

@@ -342,7 +342,9 @@ class Executor:
         return code
 
     def _exit_code(self) -> int:
-        child_failed = any(p.returncode not in (0, None) for p in self._children.values())
+        codes = [p.returncode for p in self._children.values()]
+        self.interrupted = self.interrupted or EXIT_INTERRUPTED in codes
+        child_failed = any(c not in (EXIT_OK, EXIT_INTERRUPTED, None) for c in codes)
         if self.failures or child_failed:
             return EXIT_FAILED
         return EXIT_INTERRUPTED if self.interrupted else EXIT_OK

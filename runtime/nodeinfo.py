@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal, get_args, get_origin
+
 from pydantic.fields import FieldInfo
 
 from rvdslam.runtime.node import Node
@@ -16,6 +18,12 @@ def _bounds(f: FieldInfo) -> str:
             if v is not None:
                 out.append(f"{sym}{v}")
     return " ".join(out)
+
+
+def _type_name(annotation: object) -> str:
+    if get_origin(annotation) is Literal:
+        return "|".join(str(a) for a in get_args(annotation))
+    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
 
 
 def _ports(ports: dict) -> str:
@@ -37,7 +45,7 @@ def describe(name: str) -> str:
     lines.append("  params:" + ("" if fields else " none"))
     width = max((len(k) for k in fields), default=0)
     for key, f in fields.items():
-        ann = getattr(f.annotation, "__name__", None) or str(f.annotation).replace("typing.", "")
+        ann = _type_name(f.annotation)
         extra = "  ".join(x for x in (_bounds(f), f.description or "") if x)
         lines.append(f"    {key:<{width}}  {ann} = {f.default!r}  {extra}".rstrip())
     return "\n".join(lines)

@@ -1,0 +1,51 @@
+"""`rvdslam scenario --out DIR`: render the reference scenario as a TUM RGB-D recording."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import yaml
+from pydantic import ValidationError
+
+from rvdslam.nodes.drivers.scenario import Scenario, write_scenario
+
+
+def main(argv: list[str]) -> int:
+    fields = Scenario.Params.model_fields
+    ap = argparse.ArgumentParser(
+        prog="rvdslam scenario",
+        description="Render the synthetic RACOON scenario (a spinning GEO satellite mock-up seen "
+        "by a Kinect v2) into a recording in the TUM layout, with ground truth and target.ply.",
+        epilog="params: " + ", ".join(f"{k} (default {f.default!r})" for k, f in fields.items()),
+    )
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument(
+        "--set",
+        dest="params",
+        action="append",
+        default=[],
+        metavar="PARAM=VALUE",
+        help="scenario param, e.g. spin_rate_dps=5 or lighting=sun_left; repeatable",
+    )
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    params = {}
+    for item in args.params:
+        key, eq, value = item.partition("=")
+        if not eq:
+            print(f"error: --set {item!r}: expected PARAM=VALUE", file=sys.stderr)
+            return 2
+        params[key.strip()] = yaml.safe_load(value)
+    try:
+        checked = Scenario.Params(**params)
+    except ValidationError as exc:
+        for err in exc.errors():
+            key = ".".join(str(x) for x in err["loc"])
+            print(f"error: scenario param {key}: {err['msg']}", file=sys.stderr)
+        return 2
+    meta = write_scenario(args.out, checked, progress=not args.quiet)
+    print(json.dumps({"out": str(args.out), "frames": meta.get("frames")}))
+    return 0
