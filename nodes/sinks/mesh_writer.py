@@ -1,0 +1,94 @@
+"""Mesh writer (thesis 2-13): PLY, STL, OBJ, OFF, glTF via Open3D; VTK/VTU via meshio.
+
+The file extension selects the format. PLY keeps vertex colours and normals; STL has neither
+(facet normals are computed, as the format requires); VTK files carry colours and normals as
+point data.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import meshio
+import numpy as np
+import open3d as o3d
+from pydantic import Field
+
+from rvdslam.nodes.sinks.latest_file import LatestFileParams, LatestFileWriter
+from rvdslam.runtime.messages import Mesh
+
+OPEN3D_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".gltf", ".glb")
+MESHIO_SUFFIXES = {".vtk": "vtk", ".vtu": "vtu"}
+
+
+class MeshWriterParams(LatestFileParams):
+    suffixes = OPEN3D_SUFFIXES + tuple(MESHIO_SUFFIXES)
+
+    path: str = Field("mesh.ply", description="output file (.ply .stl .obj .vtk ...), run folder")
+
+
+def writable(a: np.ndarray, dtype: type) -> np.ndarray:
+    """An Nx3 C-contiguous writeable array (Open3D's vectors refuse the bus's read-only views)."""
+    return np.require(np.asarray(a, dtype=dtype).reshape(-1, 3), requirements=["C", "W"])
+
+
+def to_open3d(msg: Mesh) -> o3d.geometry.TriangleMesh:
+    """A legacy Open3D mesh of a Mesh message."""
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(writable(msg.vertices, np.float64)),
+        o3d.utility.Vector3iVector(writable(msg.triangles, np.int32)),
+    )
+    if msg.colors is not None and len(msg.colors) == len(msg.vertices):
+        mesh.vertex_colors = o3d.utility.Vector3dVector(writable(msg.colors, np.float64))
+    if msg.normals is not None and len(msg.normals) == len(msg.vertices):
+        mesh.vertex_normals = o3d.utility.Vector3dVector(writable(msg.normals, np.float64))
+    return mesh
+
+
+def write_mesh(path: Path, msg: Mesh) -> None:
+    """Write a Mesh message to `path` in the format its extension names."""
+    suffix = path.suffix.lower()
+    if suffix in MESHIO_SUFFIXES:
+        point_data: dict[str, np.ndarray] = {}
+        if msg.colors is not None and len(msg.colors) == len(msg.vertices):
+            point_data["colors"] = np.asarray(msg.colors, dtype=np.float32)
+        if msg.normals is not None and len(msg.normals) == len(msg.vertices):
+            point_data["normals"] = np.asarray(msg.normals, dtype=np.float32)
+        meshio.write(
+            path,
+            meshio.Mesh(
+                np.asarray(msg.vertices, dtype=np.float64).reshape(-1, 3),
+                [("triangle", np.asarray(msg.triangles, dtype=np.int64).reshape(-1, 3))],
+                point_data=point_data,
+            ),
+            file_format=MESHIO_SUFFIXES[suffix],
+        )
+        return
+    mesh = to_open3d(msg)
+    if suffix == ".stl":
+        mesh.compute_triangle_normals()
+    if not o3d.io.write_triangle_mesh(str(path), mesh, print_progress=False):
+        raise OSError(f"Open3D could not write {path}")
+
+
+class MeshWriter(LatestFileWriter):
+    """Write the latest mesh to PLY/STL/OBJ (Open3D) or VTK (meshio), atomically."""
+
+    Params = MeshWriterParams
+    inputs = {"mesh": Mesh}
+
+    def setup(self) -> None:
+        super().setup()
+        self.vertices = self.triangles = 0
+
+    def write(self, path: Path, msg: Mesh) -> None:
+        write_mesh(path, msg)
+        self.vertices, self.triangles = len(msg.vertices), len(msg.triangles)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            **super().summary(),
+            "vertices": self.vertices,
+            "triangles": self.triangles,
+        }

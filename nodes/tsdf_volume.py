@@ -1,0 +1,327 @@
+"""A TSDF volume on Open3D's `t.geometry.VoxelBlockGrid`: integrate, raycast, mesh, reset.
+
+The one TSDF implementation of rvdslam: the `tsdf` mapper node and the frame-to-model tracker
+both use this class, so a fix to one is a fix to both. (The legacy `ScalableTSDFVolume`
+integrates nothing in the Open3D 0.20 wheel; see DESIGN.md.)
+
+Memory grows with the observed surface, not with the number of frames: voxels live in blocks
+of `block_resolution`^3 allocated in a hash map on first sight of the surface; `block_count` is
+only the initial capacity (the hash map grows by itself when more blocks are needed).
+
+Per call the wrapper adds little to Open3D's own two calls (`compute_unique_block_coordinates`
+and `integrate`): numpy images are wrapped zero-copy, intrinsic tensors are cached per camera,
+and the extrinsic is one 4x4 inverse (`bench/mapper.py` measures the ratio).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+from pydantic import Field
+
+from rvdslam.nodes import se3
+from rvdslam.runtime.node import Params
+
+Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy [px]
+
+
+class VolumeParams(Params):
+    """The volume's params, for every node that owns a TsdfVolume (mapper, model tracker)."""
+
+    voxel_size: float = Field(
+        0.005, gt=0, le=0.2, description="voxel edge length, the thesis's voxel_scale [m]"
+    )
+    depth_max: float = Field(
+        5.0, gt=0, le=20.0, description="depth beyond which pixels are not fused [m]"
+    )
+    trunc_voxel_multiplier: float = Field(
+        4.0, gt=0, le=32.0, description="truncation distance in voxels [voxels]"
+    )
+    block_resolution: int = Field(
+        4, ge=2, le=32, description="voxels per block edge (4: 2 cm blocks at 5 mm) [voxels]"
+    )
+    block_count: int = Field(
+        20000, ge=16, description="initial block capacity; grows by itself when full [blocks]"
+    )
+    weight_threshold: float = Field(
+        3.0, ge=0, description="minimum fused weight of a voxel to appear in the mesh [frames]"
+    )
+    color: bool = Field(True, description="fuse colour too (off: depth only, less memory)")
+    device: str = Field("CPU:0", description="Open3D device, e.g. CPU:0 or CUDA:0")
+
+
+@dataclass
+class MeshArrays:
+    """A mesh as numpy arrays: vertices Nx3 float32 [m], triangles Mx3 int32, colours in [0, 1]."""
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    colors: np.ndarray | None = None
+    normals: np.ndarray | None = None
+
+
+@dataclass
+class CloudArrays:
+    """A point cloud as numpy arrays: points Nx3 float32 [m], colours in [0, 1], normals."""
+
+    points: np.ndarray
+    colors: np.ndarray | None = None
+    normals: np.ndarray | None = None
+
+
+@dataclass
+class Raycast:
+    """A view of the model from one pose, as a frame-to-model tracker needs it.
+
+    depth: HxW float32 [m], 0 where no surface was hit; color: HxWx3 float32 RGB in [0, 1];
+    vertex: HxWx3 float32 points in the camera frame [m]; normal: HxWx3 float32 unit normals
+    in the camera frame. Fields not asked for are None.
+    """
+
+    depth: np.ndarray
+    color: np.ndarray | None = None
+    vertex: np.ndarray | None = None
+    normal: np.ndarray | None = None
+
+    def depth_u16(self, depth_scale: float = 1000.0) -> np.ndarray:
+        """The depth as a uint16 image in `1/depth_scale` m, as `RGBDFrame.depth` holds it."""
+        return np.clip(np.rint(self.depth * depth_scale), 0, 65535).astype(np.uint16)
+
+
+def _image(array: np.ndarray, device: o3c.Device | None = None) -> o3d.t.geometry.Image:
+    """Wrap a numpy image for Open3D without copying (copies only if not C-contiguous);
+    moved to `device` when that is not the CPU (camera matrices stay on the CPU)."""
+    image = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(array)))
+    return image if device is None else image.to(device)
+
+
+class TsdfVolume:
+    """A truncated signed distance volume in voxel blocks, with optional colour.
+
+    Attributes per voxel: tsdf (float32), weight and colour (uint16 with colour, which the
+    Open3D kernel accepts and which halves the memory of float32; float32 weight without).
+    Truncation is `trunc_voxel_multiplier` x `voxel_size` (4 x 5 mm suits 2 cm thin panels).
+    """
+
+    def __init__(
+        self,
+        voxel_size: float = 0.005,
+        block_resolution: int = 4,
+        block_count: int = 20000,
+        trunc_voxel_multiplier: float = 4.0,
+        depth_max: float = 5.0,
+        weight_threshold: float = 3.0,
+        color: bool = True,
+        device: str = "CPU:0",
+    ) -> None:
+        self.voxel_size = float(voxel_size)
+        self.block_resolution = int(block_resolution)
+        self.block_count = int(block_count)
+        self.trunc = float(trunc_voxel_multiplier)
+        self.depth_max = float(depth_max)
+        self.weight_threshold = float(weight_threshold)
+        self.color = bool(color)
+        self.device = o3c.Device(device)
+        self._to = None if self.device.get_type() == o3c.Device.DeviceType.CPU else self.device
+        self._intrinsics: dict[tuple[float, ...], o3c.Tensor] = {}
+        self.reset()
+
+    @classmethod
+    def from_params(cls, p: VolumeParams) -> TsdfVolume:
+        """A volume configured by a node's params (any subclass of VolumeParams)."""
+        return cls(**{name: getattr(p, name) for name in VolumeParams.model_fields})
+
+    # --- state ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the map (a fresh, empty grid; the old one's memory is released)."""
+        if self.color:
+            names = ("tsdf", "weight", "color")
+            dtypes = (o3c.float32, o3c.uint16, o3c.uint16)
+            channels = (1, 1, 3)
+        else:
+            names, dtypes, channels = ("tsdf", "weight"), (o3c.float32, o3c.float32), (1, 1)
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            names,
+            dtypes,
+            channels,
+            self.voxel_size,
+            self.block_resolution,
+            self.block_count,
+            self.device,
+        )
+        self._frustum: o3c.Tensor | None = None  # block coordinates of the last integration
+        self.frames_integrated = 0
+
+    @property
+    def active_blocks(self) -> int:
+        """Number of allocated voxel blocks: the memory figure, grows with the surface."""
+        return int(self.grid.hashmap().size())
+
+    @property
+    def capacity_blocks(self) -> int:
+        """Blocks the hash map has room for before it grows again."""
+        return int(self.grid.hashmap().capacity())
+
+    @property
+    def bytes_per_voxel(self) -> int:
+        return 12 if self.color else 8
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held by the allocated blocks' voxels (the capacity's buffers may be larger)."""
+        return self.active_blocks * self.block_resolution**3 * self.bytes_per_voxel
+
+    def _K(self, fx: float, fy: float, cx: float, cy: float) -> o3c.Tensor:
+        key = (fx, fy, cx, cy)
+        K = self._intrinsics.get(key)
+        if K is None:
+            if len(self._intrinsics) >= 16:  # a camera whose intrinsics keep changing
+                self._intrinsics.clear()
+            K = o3c.Tensor(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]))
+            self._intrinsics[key] = K
+        return K
+
+    # --- fusion ---------------------------------------------------------------------------
+    def integrate(
+        self,
+        depth: np.ndarray,
+        color: np.ndarray | None,
+        intrinsics: Intrinsics,
+        T_map_camera: np.ndarray,
+        depth_scale: float = 1000.0,
+    ) -> int:
+        """Fuse one frame seen from `T_map_camera`; returns the number of blocks it touched.
+
+        depth: HxW uint16 in `1/depth_scale` m (or float32 in the same units), 0 = invalid;
+        color: HxWx3 uint8 RGB or None (ignored by a depth-only volume). A colour image of
+        another size than the depth is assumed to cover the same field of view.
+        """
+        fx, fy, cx, cy = intrinsics
+        K = self._K(fx, fy, cx, cy)
+        extrinsic = o3c.Tensor(se3.inv(np.asarray(T_map_camera, dtype=np.float64)))
+        d = _image(depth, self._to)
+        blocks = self.grid.compute_unique_block_coordinates(
+            d, K, extrinsic, depth_scale, self.depth_max, self.trunc
+        )
+        if self.color and color is not None:
+            Kc = K
+            if color.shape[:2] != depth.shape[:2]:
+                sx, sy = color.shape[1] / depth.shape[1], color.shape[0] / depth.shape[0]
+                Kc = self._K(fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+            self.grid.integrate(
+                blocks,
+                d,
+                _image(color, self._to),
+                K,
+                Kc,
+                extrinsic,
+                depth_scale,
+                self.depth_max,
+                self.trunc,
+            )
+        else:
+            self.grid.integrate(blocks, d, K, extrinsic, depth_scale, self.depth_max, self.trunc)
+        self._frustum = blocks
+        self.frames_integrated += 1
+        return int(blocks.shape[0])
+
+    def raycast(
+        self,
+        T_map_camera: np.ndarray,
+        intrinsics: Intrinsics,
+        width: int,
+        height: int,
+        *,
+        color: bool = False,
+        vertex: bool = False,
+        normal: bool = False,
+        depth_min: float = 0.1,
+        depth_max: float | None = None,
+        all_blocks: bool = False,
+    ) -> Raycast:
+        """Render the model's surface from `T_map_camera` (the predicted pose of a new frame).
+
+        By default only the blocks of the last integrated frame are searched (Open3D's dense
+        SLAM does the same: right for small motion between frames, and much cheaper);
+        `all_blocks` searches the whole map. An empty map renders an all-zero depth.
+
+        Open3D's ray caster reads the voxel at floor(p / voxel_size), which puts the surface
+        half a voxel off along +x +y +z of the map (measured on a box at 5 mm voxels: depth
+        biased by -3.2 mm and +2.5 mm on two views); the camera is moved by that half voxel
+        so the lookup becomes nearest-voxel (signed bias then 0.2-0.9 mm). Depth, vertex and
+        normal are unchanged by the shift, as the rays move with the camera.
+        """
+        if self.active_blocks == 0:
+            return Raycast(depth=np.zeros((height, width), np.float32))
+        blocks = self._frustum if (self._frustum is not None and not all_blocks) else None
+        if blocks is None:
+            hashmap = self.grid.hashmap()
+            blocks = hashmap.key_tensor()[hashmap.active_buf_indices().to(o3c.int64)]
+        attributes = ["depth"]
+        color = color and self.color
+        attributes += ["color"] * color + ["vertex"] * vertex + ["normal"] * normal
+        T = np.array(T_map_camera, dtype=np.float64)
+        T[:3, 3] += 0.5 * self.voxel_size
+        extrinsic = o3c.Tensor(se3.inv(T))
+        result = self.grid.ray_cast(
+            blocks,
+            self._K(*intrinsics),
+            extrinsic,
+            int(width),
+            int(height),
+            attributes,
+            1.0,  # depth_scale: depth comes back in metres
+            depth_min,
+            self.depth_max if depth_max is None else depth_max,
+            self.weight_threshold,
+            self.trunc,
+        )
+        return Raycast(
+            depth=result["depth"].numpy()[..., 0],
+            color=np.clip(result["color"].numpy(), 0.0, 1.0) if color else None,
+            vertex=result["vertex"].numpy() if vertex else None,
+            normal=result["normal"].numpy() if normal else None,
+        )
+
+    # --- extraction -----------------------------------------------------------------------
+    def extract_mesh(self, weight_threshold: float | None = None) -> MeshArrays:
+        """The zero level set as a triangle mesh (marching cubes over the allocated blocks)."""
+        if self.active_blocks == 0:
+            return MeshArrays(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32))
+        w = self.weight_threshold if weight_threshold is None else weight_threshold
+        mesh = self.grid.extract_triangle_mesh(w)
+        if "positions" not in mesh.vertex or mesh.vertex.positions.shape[0] == 0:
+            return MeshArrays(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32))
+        colors = (
+            np.clip(mesh.vertex.colors.numpy(), 0.0, 1.0).astype(np.float32)
+            if self.color and "colors" in mesh.vertex
+            else None
+        )
+        return MeshArrays(
+            vertices=mesh.vertex.positions.numpy().astype(np.float32, copy=False),
+            triangles=mesh.triangle.indices.numpy().astype(np.int32),
+            colors=colors,
+            normals=mesh.vertex.normals.numpy() if "normals" in mesh.vertex else None,
+        )
+
+    def extract_point_cloud(self, weight_threshold: float | None = None) -> CloudArrays:
+        """Points on the zero level set (one per surface crossing along the voxel edges)."""
+        if self.active_blocks == 0:
+            return CloudArrays(np.zeros((0, 3), np.float32))
+        w = self.weight_threshold if weight_threshold is None else weight_threshold
+        pcd = self.grid.extract_point_cloud(w)
+        if "positions" not in pcd.point or pcd.point.positions.shape[0] == 0:
+            return CloudArrays(np.zeros((0, 3), np.float32))
+        colors = (
+            np.clip(pcd.point.colors.numpy(), 0.0, 1.0).astype(np.float32)
+            if self.color and "colors" in pcd.point
+            else None
+        )
+        return CloudArrays(
+            points=pcd.point.positions.numpy().astype(np.float32, copy=False),
+            colors=colors,
+            normals=pcd.point.normals.numpy() if "normals" in pcd.point else None,
+        )
