@@ -141,9 +141,14 @@ def test_mesh_is_aligned_with_the_trajectory(tmp_path: Path) -> None:
     assert s["reconstruction"]["mesh_alignment"] == "se3"
 
 
-def test_missing_gt_mesh_is_a_clear_error(tmp_path: Path) -> None:
+def test_missing_gt_mesh_is_a_clear_error_after_writing_the_rest(tmp_path: Path) -> None:
+    # the mesh is looked for at the end (a source of the same run may write it), then it fails
+    node = Evaluator(context=NodeContext(out_dir=tmp_path), gt_mesh="nope.ply")
+    node.process("poses", Pose(seq=0, stamp=0.0, T=np.eye(4), gt_pose=np.eye(4)))
     with pytest.raises(FileNotFoundError, match="nope.ply"):
-        Evaluator(context=NodeContext(out_dir=tmp_path), gt_mesh="nope.ply")
+        node.finish()
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["poses"] == 1 and any("nope.ply" in n for n in written["notes"])
 
 
 def test_evaluate_files_and_report(tmp_path: Path) -> None:

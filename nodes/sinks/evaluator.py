@@ -54,8 +54,20 @@ class Evaluator(Sink):
         self.meshes = 0
         self.report: dict[str, Any] | None = None
         self.gt_mesh: tuple[np.ndarray, np.ndarray] | None = None
-        if self.params.gt_mesh:
-            self.gt_mesh = evaluate.read_mesh(self.ctx.path(self.params.gt_mesh))
+        self.gt_mesh_missing: str | None = None
+
+    def _load_gt_mesh(self) -> None:
+        """Read the ground-truth mesh at the end: a source in the same run may write it."""
+        if not self.params.gt_mesh or self.gt_mesh is not None:
+            return
+        path = self.ctx.path(self.params.gt_mesh)
+        if path.exists():
+            self.gt_mesh = evaluate.read_mesh(path)
+        else:
+            self.gt_mesh_missing = (
+                f"gt_mesh {str(path)!r} does not exist: give an existing file, or let the "
+                "source write it (scenario: target_path)"
+            )
 
     # --- input -------------------------------------------------------------------------------
     def process(self, port: str, msg: Pose | Mesh) -> Emitted:
@@ -91,11 +103,16 @@ class Evaluator(Sink):
 
     # --- end of stream -------------------------------------------------------------------------
     def finish(self) -> Emitted:
+        self._load_gt_mesh()
         self.report = self.evaluate()
+        if self.gt_mesh_missing:
+            self.report["notes"].append(self.gt_mesh_missing)
         if self.params.path:
             out = self.ctx.path(self.params.path)
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(json.dumps(self.report, indent=2) + "\n")
+        if self.gt_mesh_missing:  # the trajectory metrics are written; still fail loudly
+            raise FileNotFoundError(self.gt_mesh_missing)
         return None
 
     def evaluate(self) -> dict[str, Any]:
