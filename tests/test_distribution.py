@@ -23,7 +23,7 @@ machines:
   ground: {{listen: "{eps[2]}", control: "{eps[3]}"}}
 nodes:
   cam:   {{type: "tests.nodes:FrameSource", machine: chaser, params: {{count: {count}}}}}
-  relay: {{type: "tests.nodes:Relay", machine: chaser, inputs: {{frames: cam/frames}}}}
+  relay: {{type: "tests.nodes:Relay", machine: chaser, inputs: {{frames: cam/frames}}, compress: {{frames: png}}}}
   onboard: {{type: "tests.nodes:SlowSink", machine: chaser, inputs: {{frames: relay/frames}},
              params: {{path: chaser.json}}}}
   sink:  {{type: "tests.nodes:SlowSink", machine: ground, inputs: {{frames: relay/frames}},
