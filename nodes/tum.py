@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -48,3 +49,162 @@ def write_trajectory(
         f.write(f"# {header or 'trajectory'}\n# timestamp tx ty tz qx qy qz qw\n")
         for t, T in zip(stamps, poses, strict=True):
             f.write(format_pose_line(float(t), T))
+
+
+# --- recordings in the TUM RGB-D layout: index files, intrinsics, scale ------------------
+
+
+class RecordingError(TumFormatError):
+    """A recording that cannot be read: the message names the file (and line)."""
+
+
+class BadFrameError(RecordingError):
+    """One frame's image is missing, unreadable, corrupt or of the wrong size or type."""
+
+
+@dataclass
+class Index:
+    """A TUM index file (`rgb.txt`, `depth.txt`): stamps, file names and their line numbers."""
+
+    path: Path
+    stamps: np.ndarray
+    files: list[str]
+    lines: list[int]
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def where(self, k: int) -> str:
+        """`file:line` of entry `k`, for messages."""
+        return f"{self.path}:{self.lines[k]}"
+
+
+def _data_lines(path: Path) -> list[tuple[int, str]]:
+    """Non-comment, non-blank lines with their numbers; a missing file is a RecordingError."""
+    if not path.is_file():
+        raise RecordingError(f"{path}: missing file")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{path}: unreadable ({exc})") from exc
+    out = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if line and not line.startswith("#"):
+            out.append((lineno, line))
+    return out
+
+
+def read_index(path: str | Path) -> Index:
+    """Read `timestamp filename` lines; stamps must increase and the index must not be empty."""
+    path = Path(path)
+    stamps, files, lines = [], [], []
+    for lineno, line in _data_lines(path):
+        parts = line.split()
+        if len(parts) < 2:
+            raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r}")
+        try:
+            t = float(parts[0])
+        except ValueError:
+            raise RecordingError(f"{path}:{lineno}: bad timestamp {parts[0]!r}") from None
+        if stamps and t <= stamps[-1]:
+            what = "repeated" if t == stamps[-1] else "out of order"
+            raise RecordingError(
+                f"{path}:{lineno}: timestamp {parts[0]} {what} (line {lines[-1]} has "
+                f"{stamps[-1]:.6f}); stamps must increase"
+            )
+        stamps.append(t)
+        files.append(parts[1])
+        lines.append(lineno)
+    if not files:
+        raise RecordingError(f"{path}: empty index (no 'timestamp filename' lines)")
+    return Index(path, np.array(stamps), files, lines)
+
+
+def read_intrinsics(path: str | Path) -> np.ndarray:
+    """`fx fy cx cy` (optionally followed by distortion coefficients) from `intrinsics.txt`."""
+    path = Path(path)
+    rows = _data_lines(path)
+    if not rows:
+        raise RecordingError(f"{path}: empty (expected 'fx fy cx cy')")
+    lineno, line = rows[0]
+    try:
+        values = np.array([float(x) for x in line.replace(",", " ").split()])
+    except ValueError:
+        raise RecordingError(
+            f"{path}:{lineno}: expected numbers 'fx fy cx cy', got {line!r}"
+        ) from None
+    if len(values) < 4 or values[0] <= 0 or values[1] <= 0:
+        raise RecordingError(
+            f"{path}:{lineno}: expected 'fx fy cx cy' with fx, fy > 0, got {line!r}"
+        )
+    return values
+
+
+def read_scale(path: str | Path) -> float:
+    """Depth units per metre from `scale.txt` (e.g. 1000 for millimetres)."""
+    path = Path(path)
+    rows = _data_lines(path)
+    if not rows:
+        raise RecordingError(f"{path}: empty (expected the depth units per metre)")
+    lineno, line = rows[0]
+    try:
+        scale = float(line.split()[0])
+    except ValueError:
+        raise RecordingError(f"{path}:{lineno}: expected a number, got {line!r}") from None
+    if scale <= 0:
+        raise RecordingError(f"{path}:{lineno}: depth scale must be > 0, got {scale}")
+    return scale
+
+
+def associate(a: np.ndarray, b: np.ndarray, max_gap: float) -> list[tuple[int, int]]:
+    """One-to-one pairs (i, j) of sorted stamps a[i], b[j] closer than `max_gap`, as the TUM
+    `associate.py`: candidate pairs taken greedily from the smallest gap. Sorted by i."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) == 0 or len(b) == 0:
+        return []
+    pos = np.searchsorted(b, a)
+    cand = []
+    for i, p in enumerate(pos):
+        for j in (p - 1, p, p + 1):
+            if 0 <= j < len(b) and abs(a[i] - b[j]) <= max_gap:
+                cand.append((abs(a[i] - b[j]), i, int(j)))
+    cand.sort()
+    used_a, used_b, pairs = set(), set(), []
+    for _, i, j in cand:
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+def nearest(query: np.ndarray, ref: np.ndarray, max_gap: float) -> np.ndarray:
+    """For each query stamp the index of the nearest sorted `ref` stamp, -1 beyond `max_gap`."""
+    query, ref = np.asarray(query, float), np.asarray(ref, float)
+    if len(ref) == 0:
+        return np.full(len(query), -1)
+    j = np.searchsorted(ref, query)
+    lo, hi = np.clip(j - 1, 0, len(ref) - 1), np.clip(j, 0, len(ref) - 1)
+    pick = np.where(np.abs(ref[lo] - query) <= np.abs(ref[hi] - query), lo, hi)
+    return np.where(np.abs(ref[pick] - query) <= max_gap, pick, -1)
+
+
+def index_header(kind: str) -> str:
+    """The two comment lines opening a TUM index file."""
+    return f"# {kind} images\n# timestamp filename\n"
+
+
+def format_index_line(stamp: float, filename: str) -> str:
+    """One `timestamp filename` line."""
+    return f"{stamp:.6f} {filename}\n"
+
+
+def write_intrinsics(path: str | Path, fx: float, fy: float, cx: float, cy: float) -> None:
+    """`intrinsics.txt` as the thesis writes it."""
+    Path(path).write_text(f"# fx fy cx cy\n{fx!r} {fy!r} {cx!r} {cy!r}\n")
+
+
+def write_scale(path: str | Path, scale: float) -> None:
+    """`scale.txt`: depth units per metre."""
+    Path(path).write_text(f"# depth image scale factor\n{scale:g}\n")

@@ -1,0 +1,101 @@
+"""Frames per second of the sources: tum_reader from disk, scenario rendering at 512x424.
+
+    .venv/bin/python bench/sources.py [--frames 60] [--repeat 2]
+
+One line per figure: `name value unit [ratio vs peer]`. The render rate is also given as a
+ratio to the raw `RaycastingScene.cast_rays` call on the same rays and scene (the floor any
+ray-cast renderer pays; ours casts only the target's window, the static background once, so
+it can beat it); on a shared machine the absolute rates move with the load, the ratio
+much less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from rvdslam.nodes.drivers.scenario import Scenario
+from rvdslam.nodes.drivers.tum_reader import TumReader
+
+ROOT = Path(__file__).resolve().parents[1]
+REDKITCHEN = ROOT.parent / "shared" / "data" / "redkitchen-50"
+SHIPPED = ROOT / "recordings" / "scenario-arc"
+
+
+def reader_fps(path: Path, repeat: int) -> tuple[float, int]:
+    """Frames per second of the file reader over the whole recording, best of `repeat`."""
+    best, n = 0.0, 0
+    for _ in range(repeat):
+        reader = TumReader(path=str(path))
+        t0 = time.perf_counter()
+        n = sum(1 for _ in reader.generate())
+        best = max(best, n / (time.perf_counter() - t0))
+    return best, n
+
+
+def render_fps(frames: int, noise: bool) -> tuple[float, float]:
+    """Scenario frames per second (full frame: scene build, cast, shading, sensor model) and
+    the raw cast_rays rate on the whole scene through every pixel, timed interleaved frame by
+    frame so both see the same machine load."""
+    s = Scenario(frames=frames, noise=noise, seed=0)
+    s.frame(0)  # warm-up (numba kernel from its cache)
+    scene = s.renderer.scene(s.target_pose(0))
+    scene.cast_rays(s.renderer.rays)
+    ours = raw = 0.0
+    for i in range(frames):
+        t0 = time.perf_counter()
+        s.frame(i)
+        t1 = time.perf_counter()
+        scene.cast_rays(s.renderer.rays)
+        t2 = time.perf_counter()
+        ours, raw = ours + (t1 - t0), raw + (t2 - t1)
+    return frames / ours, frames / raw
+
+
+def window_cast_fps(frames: int) -> tuple[float, int]:
+    """The cast the renderer really makes: the target alone, rays of its projected box."""
+    import numpy as np
+    import open3d as o3d
+
+    s = Scenario(frames=frames, noise=False)
+    r = s.renderer
+    verts = (s.target.vertices @ s.target_pose(0)[:3, :3].T + s.target_pose(0)[:3, 3]).astype(
+        np.float32
+    )
+    v0, v1, u0, u1 = r._window(verts)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(verts), r._target_tris)
+    rays = o3d.core.Tensor(r._rays_np[v0:v1, u0:u1])
+    scene.cast_rays(rays)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        scene.cast_rays(rays)
+    return frames / (time.perf_counter() - t0), (v1 - v0) * (u1 - u0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60, help="frames to render per figure")
+    ap.add_argument("--repeat", type=int, default=2, help="passes over each recording (best)")
+    args = ap.parse_args()
+    for name, path in (("redkitchen50", REDKITCHEN), ("scenario_arc", SHIPPED)):
+        if path.is_dir():
+            fps, n = reader_fps(path, args.repeat)
+            print(f"tum_reader_{name}_fps {fps:.1f} Hz ({n} frames, file_reader)")
+        else:
+            print(f"tum_reader_{name}_fps nan Hz (missing {path})")
+    for noise in (True, False):
+        ours, raw = render_fps(args.frames, noise)
+        tag = "noise" if noise else "clean"
+        print(f"scenario_render_{tag}_512x424_fps {ours:.1f} Hz {ours / raw:.2f}x raw cast_rays")
+    print(f"raycast_cast_rays_512x424_fps {raw:.1f} Hz 1.00x (whole scene, every pixel)")
+    win, n_rays = window_cast_fps(args.frames)
+    print(
+        f"raycast_target_window_fps {win:.1f} Hz {win / raw:.2f}x raw cast_rays "
+        f"({n_rays} rays: the per-frame cast the renderer makes)"
+    )
+
+
+if __name__ == "__main__":
+    main()

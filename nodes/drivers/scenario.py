@@ -1,0 +1,194 @@
+"""The thesis's reference scenario, rendered: a satellite mock-up spinning in front of a Kinect v2.
+
+The target spins uniformly about its body z axis; that axis is tilted towards the sensor by
+`axis_tilt_deg` and rolled about the line of sight by `axis_roll_deg` (the thesis: "tilted
+diagonally towards the sensor"). The camera holds still `distance_m` from the spin centre,
+looking at it, in front of the static lab (stand, cloth-covered wall, floor).
+
+Ground truth: `gt_pose` is `T_map_camera` with the **map = the target's body frame as first
+seen**, placed so that it coincides with the camera frame at frame 0. Frame 0's gt is
+therefore exactly the identity, as for a tracker that starts at identity, and the camera's
+apparent motion is the inverse of the target's spin. `target.ply` written beside a recording
+is the mock-up in that map frame (the target as the camera sees it at frame 0), so a mapper's
+mesh can be compared with it directly.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+import open3d as o3d
+from pydantic import Field
+from scipy.spatial.transform import Rotation
+
+from rvdslam.nodes import se3
+from rvdslam.nodes.scene.render import Renderer
+from rvdslam.nodes.scene.satellite import lab_background, satellite_mesh
+from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.runtime.node import Emitted, Params, Source
+
+
+class Scenario(Source):
+    """Synthetic RACOON scenario: a spinning GEO satellite mock-up seen by a Kinect v2, with gt."""
+
+    outputs: ClassVar = {"frames": RGBDFrame}
+    rate_hz: float = 15.0
+
+    class Params(Params):
+        spin_rate_dps: float = Field(2.0, ge=-90, le=90, description="spin rate about z [deg/s]")
+        distance_m: float = Field(2.0, ge=0.8, le=3.5, description="camera to spin centre [m]")
+        axis_tilt_deg: float = Field(
+            35.0, ge=-90, le=90, description="spin axis tilted towards the sensor [deg]"
+        )
+        axis_roll_deg: float = Field(
+            20.0, ge=-180, le=180, description="tilted axis rolled about the line of sight [deg]"
+        )
+        start_deg: float = Field(0.0, description="spin angle at frame 0 [deg]")
+        lighting: Literal["lab", "sun_behind", "sun_left", "earth_albedo"] = Field(
+            "lab", description="lighting preset"
+        )
+        duration_deg: float = Field(
+            360.0, gt=0, le=3600, description="length of the run as spin angle [deg]"
+        )
+        frames: int | None = Field(
+            None, ge=1, le=1_000_000, description="number of frames (overrides duration_deg)"
+        )
+        rate_hz: float = Field(15.0, gt=0, le=120, description="frame rate [Hz]")
+        width: int = Field(512, ge=16, le=4096, description="image width [px]")
+        height: int = Field(424, ge=16, le=4096, description="image height [px]")
+        fx: float = Field(366.2, gt=0, description="focal length x [px]")
+        fy: float = Field(366.2, gt=0, description="focal length y [px]")
+        cx: float = Field(259.7, description="principal point x [px]")
+        cy: float = Field(202.2, description="principal point y [px]")
+        depth_scale: float = Field(1000.0, gt=0, le=10000, description="depth units per metre")
+        noise: bool = Field(True, description="Kinect v2-like depth and colour noise")
+        background: bool = Field(True, description="render the lab (stand, wall, floor)")
+        seed: int = Field(0, ge=0, description="random seed (noise, MLI crinkles)")
+
+    def setup(self) -> None:
+        p = self.params
+        self.rate_hz = p.rate_hz
+        if p.frames is not None:
+            self.n_frames = p.frames
+        elif p.spin_rate_dps == 0:
+            raise ValueError("spin_rate_dps is 0: give `frames` instead of duration_deg")
+        else:
+            self.n_frames = max(1, round(p.duration_deg / abs(p.spin_rate_dps) * p.rate_hz))
+        self.target = satellite_mesh(seed=p.seed)
+        self.background = lab_background(p.distance_m) if p.background else None
+        self.renderer = Renderer(
+            self.target,
+            self.background,
+            width=p.width,
+            height=p.height,
+            fx=p.fx,
+            fy=p.fy,
+            cx=p.cx,
+            cy=p.cy,
+            lighting=p.lighting,
+            noise=p.noise,
+            depth_scale=p.depth_scale,
+            seed=p.seed,
+        )
+        # spin axis: body z up (camera -y), tilted towards the camera, rolled about the view
+        body_up = np.stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]], axis=1)
+        tilt = Rotation.from_rotvec([np.deg2rad(p.axis_tilt_deg), 0, 0]).as_matrix()
+        roll = Rotation.from_rotvec([0, 0, np.deg2rad(p.axis_roll_deg)]).as_matrix()
+        self._base = se3.make(roll @ tilt @ body_up, [0.0, 0.0, p.distance_m])
+        self.T_map_body = self.target_pose(0)  # map = camera frame at frame 0, fixed to the body
+        self.emitted = 0
+        self.last_labels: np.ndarray | None = None  # per pixel of the last frame(labels=True)
+
+    def spin_deg(self, i: int) -> float:
+        """Spin angle of frame `i` [deg]."""
+        return self.params.start_deg + self.params.spin_rate_dps * i / self.params.rate_hz
+
+    def target_pose(self, i: int) -> np.ndarray:
+        """T_camera_body of frame `i`: where the target is in the (fixed) camera frame."""
+        Rz = Rotation.from_rotvec([0, 0, np.deg2rad(self.spin_deg(i))]).as_matrix()
+        return self._base @ se3.make(Rz)
+
+    def gt_pose(self, i: int) -> np.ndarray:
+        """Ground truth T_map_camera of frame `i` (identity at frame 0)."""
+        return self.T_map_body @ se3.inv(self.target_pose(i))
+
+    def target_in_map(self) -> o3d.geometry.TriangleMesh:
+        """The mock-up in the map frame, with per-part colours (what `target.ply` holds)."""
+        return self.target.transformed(self.T_map_body).to_o3d()
+
+    def frame(self, i: int, labels: bool = False) -> RGBDFrame:
+        """Render frame `i` (any order; the same frame for the same seed)."""
+        p = self.params
+        out = self.renderer.render(self.target_pose(i), index=i, labels=labels)
+        frame = RGBDFrame(
+            seq=i,
+            stamp=i / p.rate_hz,
+            depth=out.depth,
+            color=out.color,
+            depth_scale=p.depth_scale,
+            fx=p.fx,
+            fy=p.fy,
+            cx=p.cx,
+            cy=p.cy,
+            gt_pose=self.gt_pose(i),
+        )
+        if labels:
+            self.last_labels = out.label  # 0 miss, 1 target, 2 background
+        return frame
+
+    def generate(self) -> Iterator[Emitted]:
+        for i in range(self.n_frames):
+            self.emitted = i + 1
+            yield {"frames": self.frame(i)}
+
+    def summary(self) -> dict[str, Any]:
+        return {"frames": self.emitted, "planned_frames": self.n_frames, "rate_hz": self.rate_hz}
+
+
+def write_scenario(
+    out_dir: str | Path,
+    params: Scenario.Params | dict[str, Any] | None = None,
+    progress: bool = True,
+    png_compression: int = 3,
+) -> dict[str, Any]:
+    """Render a scenario to `out_dir` in the TUM layout (through the recorder), plus
+    `target.ply` (the mock-up in the map frame) and `scenario.json` (the params). Offline, so
+    PNGs are compressed a little harder than the recorder's live default. Returns a summary:
+    `frames`, `path`, `bytes`, and the two nodes' summaries."""
+    from rvdslam.nodes.sinks.recorder import Recorder
+
+    out = Path(out_dir)
+    source = Scenario(params)
+    recorder = Recorder(path=str(out.resolve()), png_compression=png_compression)
+    frames = source.generate()
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, total=source.n_frames, unit="frame", desc=f"scenario -> {out}")
+    try:
+        for emitted in frames:
+            recorder.process("frames", emitted["frames"])
+        recorder.finish()
+    finally:
+        recorder.close()
+    o3d.io.write_triangle_mesh(str(out / "target.ply"), source.target_in_map())
+    meta = {
+        "generator": "rvdslam scenario",
+        "params": source.params.model_dump(),
+        "frames": source.n_frames,
+        "map": "target body frame at frame 0, coinciding with the camera frame (gt[0] = I)",
+        "target_mesh": "target.ply (map frame, metres)",
+    }
+    (out / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n")
+    rec = recorder.summary()
+    return {
+        "frames": rec["frames"],
+        "path": str(out),
+        "bytes": rec["bytes"],
+        "scenario": source.summary(),
+        "recorder": rec,
+    }

@@ -1,0 +1,251 @@
+"""Replay a recording in the TUM RGB-D layout: the thesis's two virtual sensors.
+
+- `file_reader`: frames as fast as the pipeline takes them (unpaced, lossless);
+- `virtual_camera`: at the recorded frame rate. The node only declares it (`paced = True`,
+  `rate_hz` estimated from the stamps); the runtime paces emission by the message stamps in
+  realtime and counts the frames nobody took in time.
+
+Frames pair `depth.txt` with `rgb.txt` by nearest timestamp within `max_gap_s` (as TUM's
+`associate.py`) or line by line (as the thesis); ground truth attaches by nearest stamp (or
+line). Index problems (missing file, unreadable, out-of-order or repeated stamps, an empty
+index, missing intrinsics or scale with no param to replace them) raise `RecordingError`
+before anything is emitted; a bad frame (missing, unreadable or corrupt PNG, wrong size or
+bit depth) raises `BadFrameError`, or is skipped and counted with `on_bad_frame: skip`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from rvdslam.nodes import tum
+from rvdslam.nodes.tum import BadFrameError, RecordingError
+from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.runtime.node import Emitted, Params, Source
+
+__all__ = ["BadFrameError", "RecordingError", "TumReader"]
+
+
+class TumReader(Source):
+    """Read a TUM RGB-D recording (file reader or virtual camera), with ground truth if present."""
+
+    outputs: ClassVar = {"frames": RGBDFrame}
+    rate_hz: float = 30.0
+    paced: bool = False
+
+    class Params(Params):
+        path: str = Field(
+            "recordings/scenario-arc",
+            description="recording folder (relative: to the working dir, else the project's)",
+        )
+        mode: Literal["file_reader", "virtual_camera"] = Field(
+            "file_reader", description="file_reader: unpaced; virtual_camera: recorded rate"
+        )
+        pairing: Literal["timestamp", "line"] = Field(
+            "timestamp", description="pair rgb/depth/gt by nearest timestamp or by line number"
+        )
+        max_gap_s: float = Field(
+            0.02, ge=0, le=10, description="largest stamp gap for timestamp pairing [s]"
+        )
+        start: int = Field(0, ge=0, description="first frame (after pairing)")
+        stop: int | None = Field(None, ge=0, description="frame to stop before (None: all)")
+        stride: int = Field(1, ge=1, le=10000, description="take every n-th frame")
+        color: bool = Field(True, description="read colour images (False: depth only)")
+        ground_truth: bool = Field(True, description="attach groundtruth.txt when present")
+        fx: float | None = Field(None, gt=0, description="focal length x [px] (over the file)")
+        fy: float | None = Field(None, gt=0, description="focal length y [px] (over the file)")
+        cx: float | None = Field(None, description="principal point x [px] (over the file)")
+        cy: float | None = Field(None, description="principal point y [px] (over the file)")
+        depth_scale: float | None = Field(
+            None, gt=0, description="depth units per metre (over scale.txt)"
+        )
+        on_bad_frame: Literal["error", "skip"] = Field(
+            "error", description="a bad image: stop with an error, or skip and count it"
+        )
+
+    def setup(self) -> None:
+        p = self.params
+        self.root = Path(p.path)
+        shipped = Path(__file__).resolve().parents[2] / p.path  # e.g. recordings/scenario-arc
+        if not self.root.is_dir() and not self.root.is_absolute() and shipped.is_dir():
+            self.root = shipped
+        if not self.root.is_dir():
+            raise RecordingError(f"{self.root}: recording folder not found")
+        depth = tum.read_index(self.root / "depth.txt")
+        rgb = tum.read_index(self.root / "rgb.txt") if p.color else None
+        self.depth_index, self.rgb_index = depth, rgb
+        self.K = self._intrinsics()
+        self.depth_scale = self._scale()
+
+        # pair depth with colour
+        if rgb is None:
+            pairs = [(k, -1) for k in range(len(depth))]
+        elif p.pairing == "line":
+            pairs = [(k, k) for k in range(min(len(depth), len(rgb)))]
+        else:
+            pairs = [(j, i) for i, j in tum.associate(rgb.stamps, depth.stamps, p.max_gap_s)]
+            pairs.sort()
+        self.unpaired = {"depth": len(depth) - len(pairs)}
+        if rgb is not None:
+            self.unpaired["rgb"] = len(rgb) - len(pairs)
+        if not pairs:
+            raise RecordingError(
+                f"{self.root}: no depth/colour pairs within max_gap_s={p.max_gap_s} s "
+                f"({depth.path.name} {depth.stamps[0]:.6f}.., {rgb.path.name} {rgb.stamps[0]:.6f}..)"
+            )
+
+        # ground truth by nearest stamp or by line
+        gt_path = self.root / "groundtruth.txt"
+        gt_of = np.full(len(pairs), -1)
+        self.gt_poses = np.zeros((0, 4, 4))
+        if p.ground_truth and gt_path.is_file():
+            try:
+                gt_stamps, self.gt_poses = tum.read_trajectory(gt_path)
+            except tum.TumFormatError as exc:
+                raise RecordingError(str(exc)) from exc
+            if np.any(np.diff(gt_stamps) <= 0):
+                k = int(np.argmax(np.diff(gt_stamps) <= 0)) + 1
+                raise RecordingError(f"{gt_path}: stamps must increase (data line {k + 1})")
+            d_idx = np.array([d for d, _ in pairs])
+            if p.pairing == "line":
+                gt_of = np.where(d_idx < len(gt_stamps), d_idx, -1)
+            else:
+                gt_of = tum.nearest(depth.stamps[d_idx], gt_stamps, p.max_gap_s)
+
+        stop = len(pairs) if p.stop is None else min(p.stop, len(pairs))
+        keep = range(p.start, stop, p.stride)
+        self.frames = [(pairs[k][0], pairs[k][1], int(gt_of[k])) for k in keep]
+        if not self.frames:
+            raise RecordingError(
+                f"{self.root}: start={p.start} stop={p.stop} stride={p.stride} select no frame "
+                f"of {len(pairs)}"
+            )
+        stamps = depth.stamps[[d for d, _, _ in self.frames]]
+        self.rate_hz = float(1.0 / np.median(np.diff(stamps))) if len(stamps) > 1 else 30.0
+        self.paced = p.mode == "virtual_camera"
+        self.size: tuple[int, int] | None = None  # (height, width) of the first frame read
+        self.read = self.skipped = self.gt_frames = 0
+        self.skipped_reasons: list[str] = []
+        if p.on_bad_frame == "error":  # a missing image is an error before anything runs
+            for d, c, _ in self.frames:
+                self._exists(depth, d)
+                if rgb is not None:
+                    self._exists(rgb, c)
+
+    def _intrinsics(self) -> np.ndarray:
+        p = self.params
+        given = [p.fx, p.fy, p.cx, p.cy]
+        path = self.root / "intrinsics.txt"
+        if all(v is not None for v in given):
+            return np.array(given, dtype=float)
+        if not path.is_file():
+            missing = [n for n, v in zip(("fx", "fy", "cx", "cy"), given, strict=True) if v is None]
+            raise RecordingError(
+                f"{path}: missing, and no params {', '.join(missing)} to replace it "
+                "(set fx, fy, cx, cy)"
+            )
+        K = tum.read_intrinsics(path)[:4]
+        return np.array([g if g is not None else k for g, k in zip(given, K, strict=True)])
+
+    def _scale(self) -> float:
+        if self.params.depth_scale is not None:
+            return float(self.params.depth_scale)
+        path = self.root / "scale.txt"
+        if not path.is_file():
+            raise RecordingError(f"{path}: missing, and no depth_scale param to replace it")
+        return tum.read_scale(path)
+
+    def _exists(self, index: tum.Index, k: int) -> None:
+        if not (self.root / index.files[k]).is_file():
+            raise BadFrameError(f"{index.where(k)}: {index.files[k]}: missing file")
+
+    def _imread(self, index: tum.Index, k: int, depth: bool) -> np.ndarray:
+        """Decode one PNG and check its type and size; errors name the index file and line."""
+        rel = index.files[k]
+        path = self.root / rel
+        where = f"{index.where(k)}: {rel}"
+        if not path.is_file():
+            raise BadFrameError(f"{where}: missing file")
+        try:
+            data = np.fromfile(path, dtype=np.uint8)
+        except OSError as exc:
+            raise BadFrameError(f"{where}: unreadable ({exc})") from exc
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        if img is None:
+            raise BadFrameError(f"{where}: corrupt or not an image (cannot decode)")
+        channels = 1 if img.ndim == 2 else img.shape[2]
+        bits = img.dtype.itemsize * 8
+        if depth and (img.dtype != np.uint16 or channels != 1):
+            raise BadFrameError(
+                f"{where}: depth must be 16-bit, 1 channel; got {bits}-bit, {channels} channel(s)"
+            )
+        if not depth:
+            if img.dtype != np.uint8 or channels not in (1, 3, 4):
+                raise BadFrameError(
+                    f"{where}: colour must be 8-bit, 1/3/4 channels; got {bits}-bit, "
+                    f"{channels} channel(s)"
+                )
+            code = {1: cv2.COLOR_GRAY2RGB, 3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}[channels]
+            img = cv2.cvtColor(img, code)
+        if self.size is None:
+            self.size = img.shape[:2]
+        if img.shape[:2] != self.size:
+            h, w = self.size
+            raise BadFrameError(
+                f"{where}: image is {img.shape[1]}x{img.shape[0]}, expected {w}x{h} "
+                "(the recording's first frame)"
+            )
+        return img
+
+    def read_frame(self, n: int) -> RGBDFrame:
+        """Frame `n` of the selection (raises `BadFrameError` for a bad image)."""
+        d, c, g = self.frames[n]
+        depth = self._imread(self.depth_index, d, depth=True)
+        color = self._imread(self.rgb_index, c, depth=False) if c >= 0 else None
+        fx, fy, cx, cy = self.K
+        return RGBDFrame(
+            seq=n,
+            stamp=float(self.depth_index.stamps[d]),
+            depth=depth,
+            color=color,
+            depth_scale=self.depth_scale,
+            fx=float(fx),
+            fy=float(fy),
+            cx=float(cx),
+            cy=float(cy),
+            gt_pose=self.gt_poses[g].copy() if g >= 0 else None,
+        )
+
+    def generate(self) -> Iterator[Emitted]:
+        for n in range(len(self.frames)):
+            try:
+                frame = self.read_frame(n)
+            except BadFrameError as exc:
+                if self.params.on_bad_frame == "error":
+                    raise
+                self.skipped += 1
+                if len(self.skipped_reasons) < 10:
+                    self.skipped_reasons.append(str(exc))
+                self.ctx.log.warning("skipped frame: %s", exc)
+                continue
+            self.read += 1
+            self.gt_frames += frame.gt_pose is not None
+            yield {"frames": frame}
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "path": str(self.root),
+            "mode": self.params.mode,
+            "frames": len(self.frames),
+            "read": self.read,
+            "skipped": self.skipped,
+            "skipped_reasons": self.skipped_reasons,
+            "gt_frames": self.gt_frames,
+            "unpaired": self.unpaired,
+            "rate_hz": self.rate_hz,
+        }

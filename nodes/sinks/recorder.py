@@ -1,0 +1,125 @@
+"""Record frames to disk in the TUM RGB-D layout, streaming (nothing is held in memory).
+
+Layout (thesis 5.5.5): `rgb/<stamp>.png` (8-bit colour), `depth/<stamp>.png` (16-bit),
+`rgb.txt`, `depth.txt`, `intrinsics.txt`, `scale.txt`, and `groundtruth.txt` when frames
+carry a ground-truth pose. Every index line is flushed as it is written, so a run stopped
+half-way leaves a readable recording of the frames so far.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import IO, Any, ClassVar
+
+import cv2
+import numpy as np
+from pydantic import Field
+
+from rvdslam.nodes import tum
+from rvdslam.runtime.messages import Message, RGBDFrame
+from rvdslam.runtime.node import Emitted, Params, Sink
+
+
+class Recorder(Sink):
+    """Write frames as a TUM RGB-D recording (rgb/, depth/, index files, intrinsics, gt)."""
+
+    inputs: ClassVar = {"frames": RGBDFrame}
+
+    class Params(Params):
+        path: str = Field("recording", description="output folder (relative: in the run folder)")
+        png_compression: int = Field(
+            1, ge=0, le=9, description="PNG compression level (0-9; 1 is fast, 3+ smaller)"
+        )
+
+    def setup(self) -> None:
+        self.root: Path | None = None
+        self.files: dict[str, IO[str]] = {}
+        self.frames = self.gt_frames = self.color_frames = self.bytes = 0
+        self.intrinsics: tuple[float, ...] | None = None
+        self.intrinsics_changes = 0
+        self.last_stamp = -np.inf
+
+    def _open(self, frame: RGBDFrame) -> None:
+        """Create the folders and write intrinsics and scale from the first frame."""
+        self.root = self.ctx.path(self.params.path)
+        (self.root / "depth").mkdir(parents=True, exist_ok=True)
+        (self.root / "rgb").mkdir(exist_ok=True)
+        self.files["depth"] = open(self.root / "depth.txt", "w")  # noqa: SIM115 - closed in close()
+        self.files["depth"].write(tum.index_header("depth"))
+        self.intrinsics = (frame.fx, frame.fy, frame.cx, frame.cy)
+        tum.write_intrinsics(self.root / "intrinsics.txt", *self.intrinsics)
+        tum.write_scale(self.root / "scale.txt", frame.depth_scale)
+
+    def _index(self, kind: str) -> IO[str]:
+        """The index file `kind` (rgb, groundtruth), opened on first use."""
+        if kind not in self.files:
+            f = open(self.root / f"{kind}.txt", "w")  # noqa: SIM115 - closed in close()
+            if kind == "groundtruth":
+                f.write(
+                    "# ground truth trajectory (T_map_camera)\n# timestamp tx ty tz qx qy qz qw\n"
+                )
+            else:
+                f.write(tum.index_header("color"))
+            self.files[kind] = f
+        return self.files[kind]
+
+    def _write_png(self, rel: str, image: np.ndarray) -> None:
+        path = self.root / rel
+        ok = cv2.imwrite(
+            str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, self.params.png_compression]
+        )
+        if not ok:
+            raise OSError(f"could not write {path}")
+        self.bytes += path.stat().st_size
+
+    def process(self, port: str, msg: Message) -> Emitted:
+        frame: RGBDFrame = msg  # type: ignore[assignment]
+        if self.root is None:
+            self._open(frame)
+        if (frame.fx, frame.fy, frame.cx, frame.cy) != self.intrinsics:
+            self.intrinsics_changes += 1  # the layout holds one set; counted in the summary
+        name = f"{frame.stamp:.6f}"
+        if frame.stamp <= self.last_stamp:  # keep file names unique and the index increasing
+            name = f"{frame.stamp:.6f}_{frame.seq}"
+        self.last_stamp = max(self.last_stamp, frame.stamp)
+        depth = np.ascontiguousarray(frame.depth, dtype=np.uint16)
+        self._write_png(f"depth/{name}.png", depth)
+        self._line("depth", tum.format_index_line(frame.stamp, f"depth/{name}.png"))
+        if frame.color is not None:
+            bgr = cv2.cvtColor(np.ascontiguousarray(frame.color, dtype=np.uint8), cv2.COLOR_RGB2BGR)
+            self._write_png(f"rgb/{name}.png", bgr)
+            self._line("rgb", tum.format_index_line(frame.stamp, f"rgb/{name}.png"))
+            self.color_frames += 1
+        if frame.gt_pose is not None:
+            self._line("groundtruth", tum.format_pose_line(frame.stamp, np.asarray(frame.gt_pose)))
+            self.gt_frames += 1
+        self.frames += 1
+        return None
+
+    def _line(self, kind: str, text: str) -> None:
+        f = self.files[kind] if kind == "depth" else self._index(kind)
+        f.write(text)
+        f.flush()
+
+    def finish(self) -> Emitted:
+        for f in self.files.values():
+            f.flush()
+        return None
+
+    def close(self) -> None:
+        for f in self.files.values():
+            f.close()
+        self.files = {}
+
+    def reset(self) -> None:
+        """Keep recording into the same files: a reset must never truncate what is on disk."""
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "path": str(self.root) if self.root else None,
+            "frames": self.frames,
+            "color_frames": self.color_frames,
+            "gt_frames": self.gt_frames,
+            "bytes": self.bytes,
+            "intrinsics_changes": self.intrinsics_changes,
+        }
