@@ -31,6 +31,7 @@ from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, data_key, free_tcp_en
 from rvdslam.runtime.graph import TELEMETRY, Graph, NodeSpec
 from rvdslam.runtime.lifecycle import NodeRunner, State
 from rvdslam.runtime.node import NodeContext, Source
+from rvdslam.runtime.progress import RunProgress
 
 log = logging.getLogger("rvdslam")
 
@@ -269,9 +270,17 @@ class Executor:
         self._rss_peak = max(self._rss_peak, rss)
 
     def _supervise(self) -> None:
+        progress = RunProgress(self.runners, enabled=not self.opts.quiet)
+        try:
+            self._supervise_loop(progress)
+        finally:
+            progress.close()
+
+    def _supervise_loop(self, progress: RunProgress) -> None:
         aborted = False
         while True:
             self._sample_memory()
+            progress.update()
             with self._changed:
                 running = [r for r in self.runners.values() if r.thread.is_alive()]
                 children = [p for p in self._children.values() if p.poll() is None]

@@ -133,6 +133,10 @@ class Source(Node):
         """Yield what to emit, one step at a time, until the source is exhausted."""
         raise NotImplementedError
 
+    def length(self) -> int | None:
+        """How many steps `generate` will yield, when known (for progress display)."""
+        return None
+
     def process(self, port: str, msg: Message) -> Emitted:  # pragma: no cover - no inputs
         raise NotImplementedError("sources have no inputs")
 

@@ -713,7 +713,7 @@ def build_sweep(args: argparse.Namespace) -> Sweep:
                 "a graph file needs at least one --grid NODE.PARAM=A,B,C",
                 "or pass a sweep file with a grid: section",
             )
-        sweep = Sweep(args.graph, grid, args.overrides, args.out, metrics, source="--grid")
+        sweep = Sweep(args.graph, grid, args.overrides, args.out, metrics, source="command line")
     if getattr(args, "timeout", None):
         sweep.timeout_s = args.timeout
     return sweep
@@ -726,6 +726,7 @@ def run_sweep_cli(args: argparse.Namespace) -> int:
 
     force, redo = getattr(args, "force", False), getattr(args, "redo_failed", False)
     quiet = getattr(args, "quiet", False)
+    source = str(args.graph) if is_sweep_file(args.graph) else "command line"
     try:
         sweep = build_sweep(args)
         points = sweep.validate()
@@ -735,7 +736,7 @@ def run_sweep_cli(args: argparse.Namespace) -> int:
     except GraphError as exc:
         point = getattr(exc, "point", None)
         if point is not None:
-            console.print(f"in sweep point {point.describe()}:", markup=False)
+            console.print(f"{source}: in sweep point {point.describe()}:", markup=False)
         report_graph_error(exc)
         return EXIT_USAGE
     todo = sweep.todo(force, redo)

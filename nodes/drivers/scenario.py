@@ -68,6 +68,9 @@ class Scenario(Source):
         noise: bool = Field(True, description="Kinect v2-like depth and colour noise")
         background: bool = Field(True, description="render the lab (stand, wall, floor)")
         seed: int = Field(0, ge=0, description="random seed (noise, MLI crinkles)")
+        target_path: str = Field(
+            "", description="also write the target mesh (map frame) here, for evaluation ('': no)"
+        )
 
     def setup(self) -> None:
         p = self.params
@@ -141,9 +144,16 @@ class Scenario(Source):
         return frame
 
     def generate(self) -> Iterator[Emitted]:
+        if self.params.target_path:  # before the first frame, so evaluators find it at the end
+            path = self.ctx.path(self.params.target_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            o3d.io.write_triangle_mesh(str(path), self.target_in_map())
         for i in range(self.n_frames):
             self.emitted = i + 1
             yield {"frames": self.frame(i)}
+
+    def length(self) -> int:
+        return self.n_frames
 
     def summary(self) -> dict[str, Any]:
         return {"frames": self.emitted, "planned_frames": self.n_frames, "rate_hz": self.rate_hz}

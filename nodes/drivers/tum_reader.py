@@ -221,6 +221,9 @@ class TumReader(Source):
             gt_pose=self.gt_poses[g].copy() if g >= 0 else None,
         )
 
+    def length(self) -> int:
+        return len(self.frames)
+
     def generate(self) -> Iterator[Emitted]:
         for n in range(len(self.frames)):
             try:
