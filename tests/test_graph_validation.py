@@ -23,7 +23,12 @@ nodes:
 CASES = [
     ("yaml_syntax", "nodes:\n  cam: {type: x\n  sink: [", [], ["YAML syntax error", ":3"]),
     ("no_nodes", "name: empty\n", [], ["the graph has no nodes"]),
-    ("unknown_top_key", GOOD + "modes: realtime\n", [], ["unknown top-level key 'modes'", "did you mean 'mode'"]),
+    (
+        "unknown_top_key",
+        GOOD + "modes: realtime\n",
+        [],
+        ["unknown top-level key 'modes'", "did you mean 'mode'"],
+    ),
     ("bad_mode", GOOD + "mode: fast\n", [], ["unknown mode 'fast'", "lossless, realtime"]),
     (
         "unknown_type",
@@ -119,7 +124,12 @@ nodes:
         ["is a source and takes no inputs"],
     ),
     ("bad_set", GOOD, ["--set", "sink.delay_s"], ["expected NODE.PARAM=VALUE"]),
-    ("set_unknown_node", GOOD, ["--set", "snk.delay_s=1"], ["no node named 'snk'", "did you mean 'sink'"]),
+    (
+        "set_unknown_node",
+        GOOD,
+        ["--set", "snk.delay_s=1"],
+        ["no node named 'snk'", "did you mean 'sink'"],
+    ),
     (
         "bad_queue",
         GOOD.replace("{frames: cam/frames}", "{frames: {from: cam/frames, queue: 0}}"),
