@@ -157,7 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("rvdslam").setLevel(logging.INFO)  # ours at INFO, libraries' at WARNING
     if argv and argv[0] in DOMAIN_COMMANDS:  # they parse their own arguments (and --help)
         module, _, func = DOMAIN_COMMANDS[argv[0]].partition(":")
         try:
@@ -167,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
     args = build_parser().parse_args(argv)
     if args.verbose:
-        logging.getLogger().setLevel(logging.DEBUG)
+        logging.getLogger("rvdslam").setLevel(logging.DEBUG)
     handler = globals()[f"cmd_{args.command}"]
     try:
         return int(handler(args) or 0)
