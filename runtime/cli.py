@@ -138,11 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--once", action="store_true", help="print one table and exit")
     p.add_argument("--json", action="store_true", help="with --once: JSON instead of a table")
 
-    p = sub.add_parser("sweep", help="run a graph over a grid of params (see --help)")
-    p.add_argument("graph", help="graph file or sweep file")
-    p.add_argument("--grid", action="append", default=[], metavar="NODE.PARAM=A,B,C")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NODE.KEY=VALUE")
-    p.add_argument("--out", type=Path, help="sweep folder (default runs/sweeps/<name>)")
+    from rvdslam.runtime.sweep import add_arguments as add_sweep_arguments
+
+    p = sub.add_parser(
+        "sweep",
+        help="run a graph over a grid of params: results.csv, table, plots",
+        description="Run every combination of a grid of params, each as its own "
+        "lossless run; resumable; writes results.csv, results.md and plots.",
+    )
+    add_sweep_arguments(p)
 
     for name, help_text in (
         ("scenario", "render the synthetic scenario to a recording"),

@@ -210,8 +210,8 @@ class NodeRunner:
             self._capture = delivery.meta.get("cap")
             t = time.perf_counter()
             emitted = self.node.process(port, delivery.msg)
+            self.counters.busy_s += time.perf_counter() - t  # compute only, not waiting to emit
             self._emit(emitted)
-            self.counters.busy_s += time.perf_counter() - t
             self._count()
             if self._capture is not None:
                 lat = time.time() - self._capture

@@ -29,8 +29,11 @@ Sweep file (YAML, `graphs/sweep_*.yaml`)::
     timeout_s: 600                   # optional, per point
 
 Metric columns are `node.key`: the node's entry in the summary's top-level `metrics`, its
-`rate_hz`, `drops`, `in`, `out`, and every numeric value under its `summary` (nested keys
-joined by dots). A requested metric `node.leaf` not found as such matches the one column
+`rate_hz` (messages per second of the run: in lossless mode the pipeline's throughput),
+`busy_hz` (messages per second of the node's own working time, `in / busy_s`: its speed,
+though in lossless mode it includes time blocked sending downstream), `drops`, `in`, `out`,
+`busy_s`, and every numeric value under its `summary` (nested keys joined by dots);
+`rss_peak_mb` is the largest peak memory of the run's processes. A requested metric `node.leaf` not found as such matches the one column
 `node.<...>.leaf` (e.g. `eval.ate_rmse_m` -> `eval.headline.ate_rmse_m`).
 """
 
@@ -63,7 +66,7 @@ SWEEP_KEYS = ("name", "description", "graph", "set", "grid", "metrics", "timeout
 DEFAULT_ROOT = Path("runs") / "sweeps"
 ROW_KEYS = ("point", "status", "exit_code", "duration_s", "wall_s")  # after the grid values
 RUN_COLUMNS = ("duration_s", "exit_code", "rss_peak_mb")  # metrics not tied to a node
-NODE_FIGURES = ("rate_hz", "drops", "in", "out")
+NODE_FIGURES = ("rate_hz", "drops", "in", "out", "busy_s")
 FINAL = ("completed", "failed")  # statuses that are results, not to be run again by default
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -149,6 +152,9 @@ def flatten_summary(summary: dict[str, Any]) -> dict[str, Any]:
         for k in NODE_FIGURES:
             if _numeric(entry.get(k)):
                 out.setdefault(f"{node}.{k}", entry[k])
+        busy, n = entry.get("busy_s"), entry.get("in")
+        if _numeric(busy) and _numeric(n) and busy > 0 and n > 0:
+            out.setdefault(f"{node}.busy_hz", round(n / busy, 3))
         if isinstance(entry.get("summary"), dict):
             _leaves(entry["summary"], node, out)
     peaks = [p.get("rss_peak_mb") for p in (summary.get("processes") or {}).values()]
@@ -463,8 +469,8 @@ class Sweep:
         return cols
 
     def chosen_metrics(self, rows: list[dict[str, Any]]) -> list[tuple[str, str | None]]:
-        """(requested name, column) for the table and plots; default: the top-level metrics'
-        columns... or, without any, every node's rate."""
+        """(requested name, column) for the table and plots (column None: not found).
+        Without requested metrics: the duration and every node's rate (no plots)."""
         cols = self.columns(rows)
         if self.metrics:
             return [(m, resolve_column(m, cols)) for m in self.metrics]
@@ -527,7 +533,8 @@ class Sweep:
                 continue
             fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
             combos = list(itertools.product(*(self.grid[k] for k in others)))
-            for combo in combos:
+            width = 0.8 / len(combos)
+            for i, combo in enumerate(combos):
                 sel = {k: label(v) for k, v in zip(others, combo, strict=True)}
                 by_x = {
                     label(r[xkey]): r.get(col)
@@ -536,9 +543,12 @@ class Sweep:
                 }
                 ys = [by_x.get(label(x)) for x in xs]
                 ys = [y if _numeric(y) else math.nan for y in ys]
-                pos = xs if numeric_x else list(range(len(xs)))
                 tag = ", ".join(f"{k.partition('.')[2]}={v}" for k, v in sel.items())
-                ax.plot(pos, ys, "o-", label=tag or None)
+                if numeric_x:
+                    ax.plot(xs, ys, "o-", label=tag or None)
+                else:  # categories: grouped bars, not lines between unrelated values
+                    pos = [j - 0.4 + width * (i + 0.5) for j in range(len(xs))]
+                    ax.bar(pos, ys, width * 0.9, label=tag or None)
             if not numeric_x:
                 ax.set_xticks(range(len(xs)), [label(x) for x in xs])
             ax.set_xlabel(xkey)

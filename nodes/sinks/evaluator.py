@@ -166,4 +166,5 @@ class Evaluator(Sink):
     def summary(self) -> dict[str, Any]:
         if self.report is None:
             return {"final": False, **self.running()}
-        return {"final": True, **self.report}
+        # `metrics` is what the runtime lifts to the top of summary.json (and sweeps tabulate)
+        return {"final": True, **self.report, "metrics": self.report["headline"]}

@@ -1,0 +1,118 @@
+"""`rvdslam eval`: trajectory and mesh metrics of files against ground truth.
+
+The same figures as the `evaluator` node computes live (see `rvdslam.nodes.evaluate`); prints
+a table, optionally writes the full report as JSON. Exit 0 done, 2 a file is missing or bad.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from rvdslam.nodes.evaluate import evaluate_files, format_report
+from rvdslam.nodes.tum import TumFormatError
+
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rvdslam eval",
+        description="Evaluate an estimated trajectory (TUM format: t tx ty tz qx qy qz qw) "
+        "against ground truth - ATE after alignment, RPE per frame and per second, end drift - "
+        "and/or a mesh against a ground-truth mesh - accuracy (median, 95th percentile) and "
+        "completeness within a tolerance. Poses are associated by nearest timestamp.",
+        epilog="Example: rvdslam eval --gt data/groundtruth.txt --est runs/g/X/trajectory.txt "
+        "--mesh runs/g/X/mesh.ply --gt-mesh target.ply --json metrics.json",
+    )
+    p.add_argument("--gt", type=Path, metavar="FILE", help="ground-truth trajectory (TUM)")
+    p.add_argument("--est", type=Path, metavar="FILE", help="estimated trajectory (TUM)")
+    p.add_argument("--mesh", type=Path, metavar="FILE", help="reconstructed mesh (ply, obj, stl)")
+    p.add_argument(
+        "--gt-mesh",
+        type=Path,
+        metavar="FILE",
+        help="ground-truth mesh, in the ground-truth poses' frame",
+    )
+    p.add_argument(
+        "--max-gap",
+        type=float,
+        default=0.02,
+        metavar="S",
+        help="largest timestamp difference for two poses to be associated [s] (0.02)",
+    )
+    p.add_argument(
+        "--alignment",
+        choices=("se3", "sim3", "origin", "none"),
+        default="se3",
+        help="how the estimate is aligned before ATE: Umeyama SE(3) (default), Sim(3) with "
+        "scale, first poses made equal (origin), or none",
+    )
+    p.add_argument(
+        "--rpe-frames", type=int, default=1, metavar="N", help="RPE pair distance [frames] (1)"
+    )
+    p.add_argument(
+        "--rpe-seconds", type=float, default=1.0, metavar="S", help="RPE pair distance [s] (1.0)"
+    )
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.005,
+        metavar="M",
+        help="distance for completeness and precision [m] (0.005)",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=20000,
+        metavar="N",
+        help="surface points sampled per mesh (20000)",
+    )
+    p.add_argument("--json", type=Path, metavar="OUT", help="also write the full report here")
+    return p
+
+
+def _fail(message: str) -> int:
+    print(f"rvdslam eval: error: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def main(argv: list[str]) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not (args.gt and args.est) and not (args.mesh and args.gt_mesh):
+        parser.print_usage(sys.stderr)
+        return _fail("give --gt and --est (trajectory), or --mesh and --gt-mesh (or all four)")
+    for flag in ("gt", "est", "mesh", "gt_mesh"):
+        path = getattr(args, flag)
+        if path is not None and not path.is_file():
+            return _fail(f"--{flag.replace('_', '-')} {path}: file not found")
+    if args.max_gap <= 0 or args.tolerance <= 0 or args.rpe_frames < 1 or args.rpe_seconds <= 0:
+        return _fail("--max-gap, --tolerance, --rpe-seconds must be > 0 and --rpe-frames >= 1")
+    try:
+        report = evaluate_files(
+            args.gt,
+            args.est,
+            args.mesh,
+            args.gt_mesh,
+            args.max_gap,
+            alignment=args.alignment,
+            rpe_delta_frames=args.rpe_frames,
+            rpe_delta_s=args.rpe_seconds,
+            tolerance_m=args.tolerance,
+            samples=args.samples,
+        )
+    except (TumFormatError, FileNotFoundError, ValueError) as exc:
+        return _fail(str(exc))
+    print(format_report(report), end="")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"report written to {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,139 @@
+"""`rvdslam view RUN_DIR`: open a finished run's Rerun recording (the `rerun_viewer` node's file).
+
+Finds `RUN_DIR/viewer.rrd` (or the folder's other `.rrd` files), then starts the `rerun`
+viewer of the installed rerun-sdk on it; `--web` serves the web viewer instead, `--print` and
+`--verify` check the file from the shell (`rerun rrd print` / `rerun rrd verify`).
+Exit 0 done, 2 no recording (or a bad argument), otherwise the viewer's exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+EXIT_USAGE = 2
+DEFAULT_FILE = "viewer.rrd"  # the rerun_viewer node's default `path` in `save` mode
+# the viewer keeps its usage-data prompt and analytics off when CI is set (DESIGN.md)
+VIEWER_ENV = {"CI": "1", "RERUN_ANALYTICS": "0"}
+
+
+def rerun_exe() -> str | None:
+    """The `rerun` binary installed with the rerun-sdk package next to this Python."""
+    return shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+
+
+def viewer_nodes(run_dir: Path) -> list[tuple[str, dict]]:
+    """(name, params) of the rerun_viewer nodes in a run folder's resolved graph.yaml."""
+    try:
+        graph = yaml.safe_load((run_dir / "graph.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return []
+    nodes = graph.get("nodes") or {}
+    return [
+        (name, n.get("params") or {})
+        for name, n in nodes.items()
+        if isinstance(n, dict)
+        and str(n.get("type", "")).split(":")[-1] in ("rerun_viewer", "RerunViewer")
+    ]
+
+
+def find_recordings(target: Path) -> tuple[list[Path], str | None]:
+    """The .rrd files to open for a run folder or file, or ([], why not)."""
+    if target.is_file():
+        if target.suffix != ".rrd":
+            return [], f"{target} is not a Rerun recording (.rrd)"
+        return [target], None
+    if not target.is_dir():
+        return [], f"{target}: no such run folder or .rrd file"
+    nodes = viewer_nodes(target)
+    named = [target / str(p.get("path", DEFAULT_FILE)) for _, p in nodes]
+    named = [p for p in named if p.is_file()]
+    if named:
+        return named, None
+    if (target / DEFAULT_FILE).is_file():
+        return [target / DEFAULT_FILE], None
+    found = sorted(target.glob("*.rrd"))
+    if found:
+        return found, None
+    if not nodes:
+        why = (
+            f"no Rerun recording in {target}: its graph has no rerun_viewer node. Add one, "
+            "e.g. `viewer: {type: rerun_viewer, inputs: {frames: box/frames, poses: "
+            "tracker/poses, mesh: mapper/mesh}}` (mode: save, the default, writes viewer.rrd "
+            "into the run folder)"
+        )
+    else:
+        modes = ", ".join(f"{n} (mode {p.get('mode', 'save')})" for n, p in nodes)
+        why = (
+            f"no Rerun recording in {target}: rerun_viewer node(s) {modes} saved none; only "
+            "mode: save writes a file (spawn and serve stream to a live viewer), and it writes "
+            "on the first message it receives"
+        )
+    return [], why
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rvdslam view",
+        description="Open a finished run's Rerun recording (written by a rerun_viewer node in "
+        "mode: save, by default RUN_DIR/viewer.rrd) in the Rerun viewer.",
+        epilog="Example: rvdslam view runs/default/20260101-120000  |  rvdslam view "
+        "run/viewer.rrd --web  |  rvdslam view RUN_DIR --verify",
+    )
+    p.add_argument("target", type=Path, metavar="RUN_DIR", help="run folder or .rrd file")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument(
+        "--web", action="store_true", help="serve the web viewer instead of opening a window"
+    )
+    how.add_argument(
+        "--print", action="store_true", help="print the recording's contents (rerun rrd print)"
+    )
+    how.add_argument(
+        "--verify", action="store_true", help="check the recording loads (rerun rrd verify)"
+    )
+    p.add_argument(
+        "--port", type=int, default=9090, help="with --web: the web viewer's HTTP port (9090)"
+    )
+    p.add_argument("-v", "--verbose", action="count", default=0, help="with --print: more detail")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    files, why = find_recordings(args.target)
+    if not files:
+        print(f"rvdslam view: {why}", file=sys.stderr)
+        return EXIT_USAGE
+    exe = rerun_exe()
+    if exe is None:
+        print(
+            "rvdslam view: the `rerun` viewer was not found (pip install rerun-sdk)",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    paths = [str(f) for f in files]
+    if args.print:
+        cmd = [exe, "rrd", "print", *(["-" + "v" * args.verbose] if args.verbose else []), *paths]
+    elif args.verify:
+        cmd = [exe, "rrd", "verify", *paths]
+    elif args.web:
+        cmd = [exe, "--serve-web", "--web-viewer-port", str(args.port), *paths]
+        print(f"serving the web viewer on http://localhost:{args.port} (Ctrl-C to stop)")
+    else:
+        cmd = [exe, *paths]
+    if not (args.print or args.verify):
+        print("opening " + ", ".join(paths), flush=True)
+    try:
+        return subprocess.call(cmd, env={**os.environ, **VIEWER_ENV})
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
