@@ -16,12 +16,13 @@ import cv2
 import numpy as np
 import open3d as o3d
 
+from bench.figures import REPO
 from rvdslam.nodes import tum
 from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
 from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame
 from rvdslam.runtime.node import NodeContext
 
-DATA = Path("/work/shared/data/redkitchen-50")
+DATA = REPO.parent / "shared" / "data" / "redkitchen-50"
 
 
 def main() -> None:

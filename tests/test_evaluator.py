@@ -19,8 +19,9 @@ from rvdslam.nodes.sinks.evaluator import Evaluator
 from rvdslam.runtime.messages import Mesh, Pose
 from rvdslam.runtime.node import NodeContext
 from rvdslam.runtime.registry import resolve
+from tests.conftest import REDKITCHEN
 
-GT = Path("/work/shared/data/redkitchen-50/groundtruth.txt")
+GT = REDKITCHEN / "groundtruth.txt"
 # the estimate's map frame, seen from the ground truth's frame
 T_MAP_GT = se3.make(
     Rotation.from_euler("xyz", [10, 40, -25], degrees=True).as_matrix(), [0.3, -0.5, 1.0]

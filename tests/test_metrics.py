@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -14,8 +13,9 @@ from evo.core.trajectory import PoseTrajectory3D
 from scipy.spatial.transform import Rotation
 
 from rvdslam.nodes import metrics, se3, tum
+from tests.conftest import REDKITCHEN
 
-GT = Path("/work/shared/data/redkitchen-50/groundtruth.txt")
+GT = REDKITCHEN / "groundtruth.txt"
 TOL = 1e-6
 
 
