@@ -3,6 +3,11 @@
 A concrete tracker implements `estimate(frame)`, returning the camera motion since the
 previous frame (`T_prev_curr`) or None when it cannot tell; the base composes the pose,
 rejects implausible jumps, and emits a `Pose` plus the `PosedFrame` the mapper consumes.
+
+"Previous frame" is the last frame whose motion was accepted: a lost frame is given the pose
+of the frame before it, so a tracker that skips it measures the next motion from the last
+tracked frame. A tracker that keeps a reference (a key frame, a local map) learns in
+`after_pose` whether the base accepted its estimate, and commits its state only then.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ class Tracker(Processor):
             self.T_map_camera = self.T_map_camera @ motion.T_prev_curr
         else:
             self.frames_lost += 1
+        self.after_pose(msg, ok)
         T = self.T_map_camera.copy()
         pose = Pose(
             seq=msg.seq,
@@ -72,6 +78,13 @@ class Tracker(Processor):
         fields = {f.name: getattr(msg, f.name) for f in dataclasses.fields(RGBDFrame)}
         posed = PosedFrame(**fields, pose=T, tracking_ok=ok, quality=float(motion.quality))
         return {"poses": pose, "frames": posed}
+
+    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
+        """Called after each frame with `self.T_map_camera` now its pose; `ok` False if lost.
+
+        Trackers with a reference frame or local map update it here, so an estimate the
+        base rejected (an implausible jump) never becomes the reference.
+        """
 
     def _plausible(self, T: np.ndarray) -> bool:
         p = self.params

@@ -1,0 +1,86 @@
+"""Writes poses as TUM trajectory lines as they arrive (flushed, so a crash loses nothing)."""
+
+from __future__ import annotations
+
+from typing import IO, Any
+
+from pydantic import Field
+
+from rvdslam.nodes import tum
+from rvdslam.runtime.messages import Pose
+from rvdslam.runtime.node import Params, Sink
+
+_HEADER = "# timestamp tx ty tz qx qy qz qw\n"
+
+
+class TrajectoryWriterParams(Params):
+    path: str = Field(
+        "trajectory.txt", min_length=1, description="TUM trajectory file (relative: run folder)"
+    )
+    gt_path: str = Field(
+        "", description="also write the poses' ground truth here, e.g. groundtruth.txt ('': no)"
+    )
+    include_lost: bool = Field(
+        True, description="also write poses flagged tracking lost (the held last pose)"
+    )
+
+
+class TrajectoryWriter(Sink):
+    """Writes each pose as a TUM line `t tx ty tz qx qy qz qw`, flushed line by line.
+
+    With `gt_path`, the ground truth the poses carry goes to a second TUM file (poses without
+    ground truth are skipped there). A reset writes a comment line and carries on.
+    """
+
+    Params = TrajectoryWriterParams
+    inputs = {"poses": Pose}
+
+    def setup(self) -> None:
+        self.written = 0
+        self.skipped_lost = 0
+        self.gt_written = 0
+        self._file: IO[str] | None = None
+        self._gt_file: IO[str] | None = None
+
+    def _open(self, path: str, what: str) -> IO[str]:
+        target = self.ctx.path(path)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        f = open(target, "w")  # noqa: SIM115 - held open for the run, closed in close()
+        f.write(f"# {what} written by rvdslam node {self.ctx.name}\n{_HEADER}")
+        f.flush()
+        return f
+
+    def process(self, port: str, msg: Pose) -> None:
+        if self._file is None:
+            self._file = self._open(self.params.path, "trajectory (T_map_camera)")
+        if msg.tracking_ok or self.params.include_lost:
+            self._file.write(tum.format_pose_line(msg.stamp, msg.T))
+            self._file.flush()
+            self.written += 1
+        else:
+            self.skipped_lost += 1
+        if self.params.gt_path and msg.gt_pose is not None:
+            if self._gt_file is None:
+                self._gt_file = self._open(self.params.gt_path, "ground truth")
+            self._gt_file.write(tum.format_pose_line(msg.stamp, msg.gt_pose))
+            self._gt_file.flush()
+            self.gt_written += 1
+
+    def reset(self) -> None:
+        for f in (self._file, self._gt_file):
+            if f is not None:
+                f.write("# reset\n")
+                f.flush()
+
+    def close(self) -> None:
+        for f in (self._file, self._gt_file):
+            if f is not None and not f.closed:
+                f.close()
+        self._file = self._gt_file = None
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "poses_written": self.written,
+            "lost_skipped": self.skipped_lost,
+            "gt_poses_written": self.gt_written,
+        }

@@ -1,0 +1,342 @@
+"""Trackers (kiss_icp, rgbd_odometry, ground_truth) on real, recorded and synthetic frames.
+
+- redkitchen-50: 50 real Kinect v1 frames, 640x480, KinectFusion ground truth, about 0.25 m
+  and 10 deg of camera motion;
+- recordings/scenario-arc: the rendered scenario (512x424, the target spins 32 deg at 2 m),
+  cut to the target as the box filter does;
+- a ray-cast scene with a known one-axis step: recovered, with the right sign.
+
+ATE / RPE tolerances are about 1.5x what was measured here (see each table).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+
+from rvdslam.nodes import metrics, se3, tum
+from rvdslam.nodes.trackers.base import Tracker
+from rvdslam.nodes.trackers.ground_truth import GroundTruth
+from rvdslam.nodes.trackers.kiss_icp import KissIcp
+from rvdslam.nodes.trackers.rgbd_odometry import RgbdOdometry
+from rvdslam.runtime.messages import Pose, PosedFrame, RGBDFrame
+from rvdslam.runtime.node import NodeContext
+
+from .conftest import REDKITCHEN, REPO
+
+ARC = REPO / "recordings" / "scenario-arc"
+
+
+def _index(path: Path) -> list[str]:
+    lines = path.read_text().splitlines()
+    return [ln.split()[1] for ln in lines if ln.strip() and not ln.startswith("#")]
+
+
+def read_tum(folder: Path, K: tuple[float, float, float, float]) -> list[RGBDFrame]:
+    """Frames of a TUM folder, read with OpenCV (colour to RGB), ground truth by line."""
+    stamps, gt = tum.read_trajectory(folder / "groundtruth.txt")
+    frames = []
+    pairs = zip(_index(folder / "depth.txt"), _index(folder / "rgb.txt"), strict=True)
+    for i, (d, c) in enumerate(pairs):
+        depth = cv2.imread(str(folder / d), cv2.IMREAD_UNCHANGED)
+        color = cv2.cvtColor(cv2.imread(str(folder / c)), cv2.COLOR_BGR2RGB)
+        fx, fy, cx, cy = K
+        frames.append(
+            RGBDFrame(
+                seq=i, stamp=float(stamps[i]), depth=depth, color=color, depth_scale=1000.0,
+                fx=fx, fy=fy, cx=cx, cy=cy, gt_pose=gt[i],
+            )
+        )  # fmt: skip
+    assert frames[0].depth.dtype == np.uint16 and len(frames) == len(gt)
+    return frames
+
+
+@pytest.fixture(scope="module")
+def kitchen() -> list[RGBDFrame]:
+    """redkitchen-50: 640x480 Kinect v1, fx = fy = 585."""
+    if not REDKITCHEN.exists():
+        pytest.skip(f"real data not found at {REDKITCHEN}")
+    return read_tum(REDKITCHEN, (585.0, 585.0, 320.0, 240.0))
+
+
+@pytest.fixture(scope="module")
+def arc() -> list[RGBDFrame]:
+    """recordings/scenario-arc (rendered, 512x424, target spinning 0.53 deg per frame at 2 m),
+    cut to the target as the box filter does (rows 100-380, columns 40-450, z <= 2.3 m)."""
+    frames = read_tum(ARC, (366.2, 366.2, 259.7, 202.2))
+    for f in frames:
+        keep = np.zeros(f.depth.shape, bool)
+        keep[100:381, 40:451] = True
+        f.depth = np.where(keep & (f.depth <= 2300), f.depth, 0).astype(np.uint16)
+    return frames
+
+
+def run(tracker: Tracker, frames: list[RGBDFrame]) -> list[Pose]:
+    poses = []
+    for f in frames:
+        out = tracker.process("frames", f)
+        assert isinstance(out["frames"], PosedFrame)
+        np.testing.assert_array_equal(out["frames"].pose, out["poses"].T)
+        poses.append(out["poses"])
+    return poses
+
+
+def errors(poses: list[Pose], frames: list[RGBDFrame]) -> tuple[float, float, float]:
+    """ATE RMSE [m] (SE(3) Umeyama alignment), RPE RMSE over 1 frame [m] and [deg]."""
+    est = np.array([p.T for p in poses])
+    ref = np.array([f.gt_pose for f in frames])
+    rpe = metrics.rpe(ref, est, delta=1)
+    return metrics.ate(ref, est).trans_m.rmse, rpe.trans_m.rmse, rpe.rot_deg.rmse
+
+
+# name -> (tracker, frame stride, ATE [m], RPE [m], RPE [deg]); measured here (2026-12):
+# rgbd_odometry PointToPlane frame to frame, all 50 frames: 12.7 mm, 2.5 mm 0.10 deg. The
+# others on every second frame (25 frames, twice the motion per step), to keep this file
+# fast: kiss_icp 12.7 mm, 5.4 mm 0.19 deg (all 50: 14.8 mm, 3.7 mm 0.15 deg); Hybrid 8.2 mm,
+# 6.3 mm 0.33 deg (all 50: 6.8 mm, 4.4 mm 0.23 deg); Intensity 8.1 mm, 7.8 mm 0.36 deg;
+# the defaults (PointToPlane to key frames) 9.5 mm, 3.5 mm 0.11 deg. Colour is not
+# registered to depth in this data set. Tolerances: about 1.5x.
+KITCHEN_CASES = {
+    "kiss_icp": (KissIcp, 2, 0.019, 0.008, 0.29),
+    "rgbd_p2plane": (partial(RgbdOdometry, reference="frame"), 1, 0.019, 0.004, 0.15),
+    "rgbd_hybrid": (
+        partial(RgbdOdometry, method="Hybrid", reference="frame"),
+        2,
+        0.013,
+        0.0095,
+        0.5,
+    ),
+    "rgbd_intensity": (
+        partial(RgbdOdometry, method="Intensity", reference="frame"),
+        2,
+        0.013,
+        0.012,
+        0.55,
+    ),
+    "rgbd_p2plane_keyframe": (RgbdOdometry, 2, 0.015, 0.0055, 0.17),  # the defaults
+}
+
+
+@pytest.mark.parametrize("case", list(KITCHEN_CASES))
+def test_kitchen_ate_rpe(kitchen: list[RGBDFrame], case: str) -> None:
+    make, stride, ate_max, rpe_t_max, rpe_r_max = KITCHEN_CASES[case]
+    frames = kitchen[::stride]
+    tracker = make()
+    poses = run(tracker, frames)
+    assert all(p.tracking_ok for p in poses)
+    np.testing.assert_allclose(poses[0].T, np.eye(4))
+    ate, rpe_t, rpe_r = errors(poses, frames)
+    print(f"{case}: ATE {ate * 1000:.1f} mm, RPE {rpe_t * 1000:.2f} mm {rpe_r:.3f} deg")
+    assert ate < ate_max and rpe_t < rpe_t_max and rpe_r < rpe_r_max
+    assert np.all(np.isfinite([p.quality for p in poses]))
+    if case.endswith("keyframe"):
+        assert 2 <= tracker.summary()["keyframes"] <= len(frames) // 2
+
+
+# Measured on the 60 frames (2026-12): kiss_icp ATE 9.6 mm, RPE 8.6 mm 0.32 deg;
+# rgbd_odometry defaults (PointToPlane to key frames) 2.7 mm, 1.7 mm 0.07 deg, frame to frame
+# 9.3 mm, 1.5 mm 0.06 deg. The photometric methods drift (ATE 0.17-0.5 m): not asserted.
+ARC_CASES = {
+    "kiss_icp": (KissIcp, 0.015, 0.013, 0.5),
+    "rgbd_defaults": (RgbdOdometry, 0.0045, 0.0028, 0.1),
+    "rgbd_p2plane": (partial(RgbdOdometry, reference="frame"), 0.014, 0.0025, 0.09),
+}
+
+
+@pytest.mark.parametrize("case", list(ARC_CASES))
+def test_scenario_arc_ate_rpe(arc: list[RGBDFrame], case: str) -> None:
+    make, ate_max, rpe_t_max, rpe_r_max = ARC_CASES[case]
+    poses = run(make(), arc)
+    assert all(p.tracking_ok for p in poses)
+    ate, rpe_t, rpe_r = errors(poses, arc)
+    print(f"{case}: ATE {ate * 1000:.1f} mm, RPE {rpe_t * 1000:.2f} mm {rpe_r:.3f} deg")
+    assert ate < ate_max and rpe_t < rpe_t_max and rpe_r < rpe_r_max
+
+
+def test_ground_truth_passes_through(kitchen: list[RGBDFrame]) -> None:
+    poses = run(GroundTruth(), kitchen)
+    rel = [se3.inv(kitchen[0].gt_pose) @ f.gt_pose for f in kitchen]
+    np.testing.assert_allclose([p.T for p in poses], rel, atol=1e-9)
+    assert errors(poses, kitchen)[0] < 1e-9
+    absolute = run(GroundTruth(relative=False), kitchen)
+    np.testing.assert_allclose([p.T for p in absolute], [f.gt_pose for f in kitchen], atol=1e-9)
+    assert all(p.tracking_ok for p in absolute)  # a 1 m "jump" from identity is not rejected
+
+
+def test_ground_truth_without_gt_is_a_clear_error(kitchen: list[RGBDFrame]) -> None:
+    tracker = GroundTruth(context=NodeContext(name="tracker"))
+    with pytest.raises(ValueError, match=r"'tracker'.*no ground-truth pose.*groundtruth.txt"):
+        tracker.process("frames", kitchen[0].replace(gt_pose=None))
+    # A gap after ground truth was seen is a lost frame, not an error.
+    tracker.process("frames", kitchen[0])
+    pose = tracker.process("frames", kitchen[1].replace(gt_pose=None))["poses"]
+    assert not pose.tracking_ok
+
+
+DEPTH_TRACKERS = {
+    "kiss_icp": lambda: KissIcp(),
+    "rgbd_frame": lambda: RgbdOdometry(method="Hybrid", reference="frame"),
+    "rgbd_keyframe": lambda: RgbdOdometry(),  # the defaults: PointToPlane to key frames
+}
+
+
+@pytest.mark.parametrize("name", list(DEPTH_TRACKERS))
+def test_zero_depth_is_tracking_lost_then_recovers(kitchen: list[RGBDFrame], name: str) -> None:
+    tracker = DEPTH_TRACKERS[name]()
+    blank = kitchen[2].replace(depth=np.zeros_like(kitchen[2].depth))
+    poses = run(tracker, [kitchen[0], kitchen[1], blank, kitchen[3], kitchen[4]])
+    assert [p.tracking_ok for p in poses] == [True, True, False, True, True]
+    np.testing.assert_array_equal(poses[2].T, poses[1].T)  # lost: the pose is held
+    assert tracker.summary()["frames_lost"] == 1
+    # After the gap it still tracks (frame 4 relative to frame 0; the camera moved 19 mm,
+    # frame-to-frame errors are a few mm per frame here).
+    truth = se3.inv(kitchen[0].gt_pose) @ kitchen[4].gt_pose
+    assert np.linalg.norm(poses[4].T[:3, 3] - truth[:3, 3]) < 0.03
+
+
+@pytest.mark.parametrize("name", list(DEPTH_TRACKERS))
+def test_rejected_jump_does_not_become_the_reference(kitchen: list[RGBDFrame], name: str) -> None:
+    """A frame 1.3 s later (a 'jump' of 0.17 m, 25 deg) is lost; the next one tracks as usual."""
+    tracker = DEPTH_TRACKERS[name]()
+    poses = run(tracker, [kitchen[0], kitchen[1], kitchen[40], kitchen[2], kitchen[3]])
+    assert [p.tracking_ok for p in poses] == [True, True, False, True, True]
+    fresh = run(DEPTH_TRACKERS[name](), kitchen[:4])
+    assert np.linalg.norm(poses[4].T[:3, 3] - fresh[3].T[:3, 3]) < 0.003
+
+
+@pytest.mark.parametrize("make", [KissIcp, RgbdOdometry], ids=["kiss_icp", "rgbd_odometry"])
+def test_lost_for_good_reanchors_on_the_current_frame(kitchen: list[RGBDFrame], make) -> None:
+    """Every step above 1 mm is 'implausible', so all but the first frame are lost: every
+    `reanchor_after` lost frames in a row the tracker starts again from the current frame."""
+    tracker = make(max_jump_m=0.001, reanchor_after=3)
+    poses = run(tracker, kitchen[:12])
+    ok = [p.tracking_ok for p in poses]
+    assert ok == [True] + [False] * 11
+    np.testing.assert_array_equal(poses[-1].T, np.eye(4))  # lost frames hold the pose
+    summary = tracker.summary()
+    restarts = summary["map_restarts"] if "map_restarts" in summary else summary["keyframes"] - 1
+    assert restarts == 3  # after frames 3, 6 and 9
+
+
+@pytest.mark.parametrize("name", list(DEPTH_TRACKERS))
+def test_first_frame_blank_then_tracks(kitchen: list[RGBDFrame], name: str) -> None:
+    tracker = DEPTH_TRACKERS[name]()
+    blank = kitchen[0].replace(depth=np.zeros_like(kitchen[0].depth))
+    poses = run(tracker, [blank, kitchen[0], kitchen[2]])
+    assert [p.tracking_ok for p in poses] == [False, True, True]
+    truth = se3.inv(kitchen[0].gt_pose) @ kitchen[2].gt_pose
+    assert np.linalg.norm(poses[2].T[:3, 3] - truth[:3, 3]) < 0.02
+
+
+@pytest.mark.parametrize("name", [*DEPTH_TRACKERS, "ground_truth"])
+def test_reset_restarts_from_identity(kitchen: list[RGBDFrame], name: str) -> None:
+    tracker = DEPTH_TRACKERS[name]() if name in DEPTH_TRACKERS else GroundTruth()
+    before = run(tracker, kitchen[:4])
+    assert np.linalg.norm(before[-1].T[:3, 3]) > 0.005
+    tracker.reset()
+    assert tracker.summary()["frames_tracked"] == 0
+    after = run(tracker, kitchen[6:10])
+    np.testing.assert_allclose(after[0].T, np.eye(4), atol=1e-12)
+    # Exactly as a fresh tracker (up to the libraries' multi-threaded sums).
+    fresh = run(DEPTH_TRACKERS[name]() if name in DEPTH_TRACKERS else GroundTruth(), kitchen[6:10])
+    np.testing.assert_allclose([p.T for p in after], [p.T for p in fresh], atol=1e-4)
+
+
+# --- synthetic scene: a known small motion ---------------------------------------------------
+FX, FY, CX, CY, W, H = 300.0, 300.0, 159.5, 119.5, 320, 240
+
+
+def _scene() -> o3d.t.geometry.RaycastingScene:
+    """A back wall and a dozen tilted boxes and spheres 1-2.3 m from the camera (no floor:
+    point-to-point ICP slides on a large plane seen at grazing incidence)."""
+    scene = o3d.t.geometry.RaycastingScene()
+    rng = np.random.default_rng(7)
+    meshes = [
+        o3d.geometry.TriangleMesh.create_box(6.0, 4.0, 0.05).translate((-3.0, -2.0, 2.4)),
+    ]
+    for _ in range(12):
+        size = rng.uniform(0.1, 0.35, 3)
+        centre = (rng.uniform(-0.8, 0.8), rng.uniform(-0.5, 0.5), rng.uniform(1.0, 2.2))
+        box = o3d.geometry.TriangleMesh.create_box(*size).translate(-size / 2).translate(centre)
+        meshes.append(box.rotate(se3.exp([0, 0, 0, *rng.uniform(-0.8, 0.8, 3)])[:3, :3]))
+    for _ in range(4):
+        centre = (rng.uniform(-0.8, 0.8), rng.uniform(-0.5, 0.5), rng.uniform(1.0, 2.2))
+        meshes.append(o3d.geometry.TriangleMesh.create_sphere(0.12).translate(centre))
+    for mesh in meshes:
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    return scene
+
+
+def _render(scene: o3d.t.geometry.RaycastingScene, T_world_cam: np.ndarray, seq: int) -> RGBDFrame:
+    """Depth [mm] and a smooth colour pattern fixed to the surfaces, seen from a pose."""
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    d_cam = np.stack([(u - CX) / FX, (v - CY) / FY, np.ones_like(u, float)], -1).reshape(-1, 3)
+    d_world = d_cam @ T_world_cam[:3, :3].T
+    origin = np.broadcast_to(T_world_cam[:3, 3], d_world.shape)
+    rays = o3d.core.Tensor(np.hstack([origin, d_world]).astype(np.float32))
+    t = scene.cast_rays(rays)["t_hit"].numpy().reshape(H, W)  # = z depth (unit-z rays)
+    t[~np.isfinite(t)] = 0
+    p = (origin + d_world * t.reshape(-1, 1)).reshape(H, W, 3)
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    grey = 0.5 + 0.15 * (
+        np.sin(31 * x + 17 * z) + np.cos(29 * y - 13 * z) + np.sin(23 * z + 19 * x)
+    )
+    color = np.repeat((np.clip(grey, 0, 1) * 255).astype(np.uint8)[..., None], 3, axis=2)
+    depth = np.round(t * 1000).astype(np.uint16)
+    return RGBDFrame(
+        seq=seq, stamp=seq / 30, depth=depth, color=color, fx=FX, fy=FY, cx=CX, cy=CY,
+        gt_pose=T_world_cam,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def scene() -> o3d.t.geometry.RaycastingScene:
+    return _scene()
+
+
+SYNTHETIC_MOTIONS = {
+    "translate_x": se3.make(t=[0.012, 0, 0]),
+    "translate_y": se3.make(t=[0, -0.010, 0]),
+    "translate_z": se3.make(t=[0, 0, 0.015]),
+    "rotate_x": se3.exp([0, 0, 0, np.radians(1.0), 0, 0]),
+    "rotate_y": se3.exp([0, 0, 0, 0, np.radians(-1.0), 0]),
+    "rotate_z": se3.exp([0, 0, 0, 0, 0, np.radians(1.5)]),
+}
+# name -> (tracker, pose error [m], [deg], error on the moving axis relative to the step).
+# Measured: PointToPlane <= 0.6 mm 0.05 deg; Hybrid <= 5.4 mm 0.13 deg, Intensity <= 11 mm
+# 0.41 deg (photometric terms on an aliased rendered texture); KISS-ICP at 1 cm voxels, every
+# pixel (point-to-point against one voxelised frame, y shift and x tilt trade off) <= 5.3 mm
+# 0.30 deg, up to 52 % off on the moving axis (twice that at its 2 cm default).
+SYNTHETIC_TRACKERS = {
+    "kiss_icp": (lambda: KissIcp(voxel_size=0.01, stride=1), 0.008, 0.5, 0.8),
+    "rgbd_p2plane": (lambda: RgbdOdometry(method="PointToPlane"), 0.001, 0.08, 0.1),
+    "rgbd_hybrid": (lambda: RgbdOdometry(method="Hybrid"), 0.008, 0.2, 0.5),
+    "rgbd_intensity": (lambda: RgbdOdometry(method="Intensity"), 0.015, 0.6, 0.5),
+    "ground_truth": (lambda: GroundTruth(), 1e-9, 1e-6, 1e-6),
+}
+
+
+@pytest.mark.parametrize("motion", list(SYNTHETIC_MOTIONS))
+@pytest.mark.parametrize("name", list(SYNTHETIC_TRACKERS))
+def test_synthetic_motion_recovered(scene, name: str, motion: str) -> None:
+    """The camera moves by a known step (1-1.5 cm or 1-1.5 deg along one axis)."""
+    make, tol_m, tol_deg, tol_axis = SYNTHETIC_TRACKERS[name]
+    T = SYNTHETIC_MOTIONS[motion]
+    frames = [_render(scene, np.eye(4), 0), _render(scene, T, 1)]
+    poses = run(make(), frames)
+    assert poses[1].tracking_ok
+    err = se3.inv(T) @ poses[1].T
+    print(f"{name} {motion}: {np.linalg.norm(err[:3, 3]) * 1000:.2f} mm "
+          f"{np.degrees(se3.rotation_angle(err)):.3f} deg")  # fmt: skip
+    assert np.linalg.norm(err[:3, 3]) < tol_m
+    assert np.degrees(se3.rotation_angle(err)) < tol_deg
+    # Right sign and size on the axis that moved (a sign error would be 200 % off).
+    moved, truth = se3.log(poses[1].T), se3.log(T)
+    axis = int(np.argmax(np.abs(truth)))
+    assert np.sign(moved[axis]) == np.sign(truth[axis])
+    assert abs(moved[axis] - truth[axis]) < tol_axis * abs(truth[axis])
