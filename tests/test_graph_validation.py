@@ -102,10 +102,10 @@ nodes:
     ),
     (
         "cycle",
-        f"""\
+        """\
 nodes:
-  a: {{type: "tests.nodes:Relay", inputs: {{frames: b/frames}}}}
-  b: {{type: "tests.nodes:Relay", inputs: {{frames: a/frames}}}}
+  a: {type: "tests.nodes:Relay", inputs: {frames: b/frames}}
+  b: {type: "tests.nodes:Relay", inputs: {frames: a/frames}}
 """,
         [],
         ["cycle:", "a <- b <- a"],
