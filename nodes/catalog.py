@@ -2,4 +2,22 @@
 
 NODES: dict[str, str] = {
     "evaluator": "rvdslam.nodes.sinks.evaluator:Evaluator",
+    "rerun_viewer": "rvdslam.nodes.sinks.rerun_viewer:RerunViewer",
+    "scenario": "rvdslam.nodes.drivers.scenario:Scenario",
+    "tum_reader": "rvdslam.nodes.drivers.tum_reader:TumReader",
+    "recorder": "rvdslam.nodes.sinks.recorder:Recorder",
+    "tsdf": "rvdslam.nodes.mappers.tsdf:Tsdf",
+    "keyframe_tsdf": "rvdslam.nodes.mappers.keyframe_tsdf:KeyframeTsdf",
+    "kiss_icp": "rvdslam.nodes.trackers.kiss_icp:KissIcp",
+    "difodo": "rvdslam.nodes.trackers.difodo:Difodo",
+    "rgbd_odometry": "rvdslam.nodes.trackers.rgbd_odometry:RgbdOdometry",
+    "ground_truth": "rvdslam.nodes.trackers.ground_truth:GroundTruth",
+    "model_tracker": "rvdslam.nodes.trackers.model_tracker:ModelTracker",
+    "pose_graph": "rvdslam.nodes.trackers.pose_graph:PoseGraph",
+    "trajectory_writer": "rvdslam.nodes.sinks.trajectory_writer:TrajectoryWriter",
+    "box_filter": "rvdslam.nodes.filters.box_filter:BoxFilter",
+    "depth_range": "rvdslam.nodes.filters.depth_range:DepthRange",
+    "undistort": "rvdslam.nodes.filters.undistort:Undistort",
+    "mesh_writer": "rvdslam.nodes.sinks.mesh_writer:MeshWriter",
+    "pointcloud_writer": "rvdslam.nodes.sinks.pointcloud_writer:PointCloudWriter",
 }
