@@ -280,6 +280,11 @@ class _Validator:
             )
             self.fail_if_any()
         raw = copy.deepcopy(raw)
+        if "grid" in raw and "nodes" not in raw:
+            self.add(
+                "this is a sweep file, not a graph", hint=f"run it with `rvdslam sweep {self.file}`"
+            )
+            self.fail_if_any()
         for key in raw:
             if key not in GRAPH_KEYS:
                 close = suggest(str(key), GRAPH_KEYS)

@@ -124,13 +124,16 @@ def test_without_ground_truth_says_so(tmp_path: Path) -> None:
     assert empty.summary()["notes"] == ["no pose received"]
 
 
-def test_mesh_is_aligned_with_the_trajectory(tmp_path: Path) -> None:
+@pytest.mark.parametrize("how,method", [("origin", "origin"), ("trajectory", "se3")])
+def test_mesh_is_aligned_with_the_trajectory(tmp_path: Path, how: str, method: str) -> None:
     """Ground truth: a 0.3 m sphere; estimate: a 0.302 m sphere in the map frame."""
     stamps, gt = tum.read_trajectory(GT)
     est = np.array([T_MAP_GT @ T for T in gt])  # exact trajectory, other frame
     sphere_ply(tmp_path / "gt.ply", 0.3)
     v, f = sphere_ply(tmp_path / "est.ply", 0.302, T_MAP_GT)
-    node = Evaluator(context=NodeContext(out_dir=tmp_path), gt_mesh="gt.ply", samples=4000)
+    node = Evaluator(
+        context=NodeContext(out_dir=tmp_path), gt_mesh="gt.ply", samples=4000, mesh_alignment=how
+    )
     feed(node, stamps, est, gt)
     node.process("mesh", Mesh(vertices=v * 2, triangles=f))  # an older mesh: replaced
     node.process("mesh", Mesh(vertices=v, triangles=f))
@@ -139,7 +142,7 @@ def test_mesh_is_aligned_with_the_trajectory(tmp_path: Path) -> None:
     assert s["meshes"] == 2 and s["headline"]["ate_rmse_m"] < 1e-9
     assert s["headline"]["accuracy_median_m"] == pytest.approx(0.002, abs=2e-4)
     assert s["headline"]["completeness"] == 1.0  # tolerance 5 mm > 2 mm gap
-    assert s["reconstruction"]["mesh_alignment"] == "se3"
+    assert s["reconstruction"]["mesh_alignment"] == method
 
 
 def test_missing_gt_mesh_is_a_clear_error_after_writing_the_rest(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -15,7 +16,9 @@ from rvdslam.runtime.node import Emitted, Params, Sink
 
 class EvaluatorParams(Params):
     gt_mesh: str = Field(
-        "", description="ground-truth mesh file in the ground-truth poses' frame; '' = none"
+        "",
+        description="ground-truth mesh in the gt poses' frame: in the run folder (a source may"
+        " write it) or as given; '' = none",
     )
     tolerance_m: float = Field(
         0.005, gt=0, le=1.0, description="distance for completeness and precision [m]"
@@ -24,6 +27,11 @@ class EvaluatorParams(Params):
     rpe_delta_s: float = Field(1.0, gt=0, description="RPE pair distance in time [s]")
     alignment: Literal["se3", "sim3", "origin", "none"] = Field(
         "se3", description="how the estimate is aligned to ground truth before ATE [-]"
+    )
+    mesh_alignment: Literal["origin", "trajectory", "none"] = Field(
+        "origin",
+        description="how the mesh is brought into the gt frame: first pose onto first gt pose "
+        "(both maps start at the first camera), the ATE alignment (ill-posed on short arcs), or as is",
     )
     samples: int = Field(
         20000, ge=100, le=2_000_000, description="surface points sampled per mesh [points]"
@@ -60,7 +68,9 @@ class Evaluator(Sink):
         """Read the ground-truth mesh at the end: a source in the same run may write it."""
         if not self.params.gt_mesh or self.gt_mesh is not None:
             return
-        path = self.ctx.path(self.params.gt_mesh)
+        path = self.ctx.path(self.params.gt_mesh)  # the run folder first (a source writes it)
+        if not path.exists() and Path(self.params.gt_mesh).exists():
+            path = Path(self.params.gt_mesh)  # else as given, e.g. beside a recording
         if path.exists():
             self.gt_mesh = evaluate.read_mesh(path)
         else:
@@ -152,6 +162,11 @@ class Evaluator(Sink):
         elif self.mesh is None:
             report["notes"].append("no mesh received: reconstruction metrics skipped")
         else:
+            if p.mesh_alignment == "origin" and idx:
+                first = idx[0]
+                alignment = metrics.align(self.gt[first][None], self.est[first][None], "origin")
+            elif p.mesh_alignment == "none":
+                alignment = None
             evaluate.mesh_report(
                 self.mesh.vertices,
                 self.mesh.triangles,

@@ -1,0 +1,44 @@
+"""The main job end to end (shortened with --set), and every shipped graph validates."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from rvdslam.nodes import tum
+from rvdslam.runtime.graph import load_graph
+from tests.conftest import REPO, read_summary, rvdslam
+
+GRAPHS = sorted(p for p in (REPO / "graphs").glob("*.yaml") if not p.name.startswith("sweep_"))
+
+
+@pytest.mark.parametrize("path", GRAPHS, ids=[p.stem for p in GRAPHS])
+def test_shipped_graph_validates(path: Path) -> None:
+    graph = load_graph(path)
+    assert graph.nodes
+
+
+def test_default_graph_end_to_end(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    # a 6 degree arc at 2 deg/s: 45 frames of the reference scenario
+    res = rvdslam("run", "graphs/default.yaml", "--set", "camera.duration_deg=6", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    s = read_summary(out)
+    assert s["status"] == "completed" and not s["failures"]
+    assert {n["state"] for n in s["nodes"].values()} == {"stopped"}
+    assert s["nodes"]["camera"]["out"] == 45
+    assert s["nodes"]["mapper"]["links"]["frames"]["received"] == 45
+    stamps, poses = tum.read_trajectory(out / "trajectory.txt")
+    gt_stamps, gt = tum.read_trajectory(out / "groundtruth.txt")
+    assert len(stamps) == 45 and np.array_equal(stamps, gt_stamps)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)  # starts at the map origin
+    mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
+    assert len(mesh.triangles) > 1000
+    m = s["metrics"]["eval"]
+    print({k: m[k] for k in ("ate_rmse_m", "drift_rot_deg", "accuracy_median_m", "completeness")})
+    assert m["ate_rmse_m"] < 0.02  # DIFODO over 6 degrees; measured value in the closing note
+    assert m["accuracy_median_m"] < 0.01
+    assert (out / "graph.yaml").exists() and (out / "metrics.json").exists()
