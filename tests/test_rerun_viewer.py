@@ -111,14 +111,16 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
         "/world/trajectory": N,
         "/world/ground_truth": N,  # once per frame although frames and poses both carry it
         "/world/ground_truth_trajectory": N,
-        "/plots/tracking_ok": N,
-        "/plots/nodes/tracker/rate_hz": N,
-        "/plots/nodes/tracker/drops": N,
+        "/plots/tracking/ok": N,
+        "/plots/rate_hz/tracker": N,
+        "/plots/drops/tracker": N,
+        "/status": N,  # the status table, rewritten on every status
     }
     for entity, count in per_frame.items():
         assert rows[entity] == count, entity
     assert rows["/world/mesh"] == 3
-    assert "/plots/quality" not in rows  # NaN quality is not plotted
+    assert "/plots/tracking/quality" not in rows  # NaN quality is not plotted
+    assert "/plots/latency_ms/tracker" not in rows  # not in these statuses
     assert node.summary() == {
         "mode": "save",
         "target": str(path),
@@ -131,7 +133,7 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
     # the static scene set-up
     store = reader.stream().collect()
     static = {c.entity_path for c in store.stream() if c.is_static}
-    assert {"/world", "/world/origin"} <= static
+    assert {"/world", "/world/origin", "/plots/rate_hz/tracker"} <= static  # + series names
 
 
 def test_logged_values_survive(tmp_path: Path) -> None:
@@ -150,6 +152,73 @@ def test_logged_values_survive(tmp_path: Path) -> None:
     strip = by_entity["/world/trajectory"][0]
     lens = [len(s[0]) for s in strip.column("LineStrips3D:strips").to_pylist()]
     assert sorted(lens) == list(range(1, N + 1))  # the trajectory grows by one per pose
+
+
+def test_status_shows_at_the_newest_frame_as_a_table(tmp_path: Path) -> None:
+    """Telemetry is stamped with the wall clock: it is logged at the newest frame seen, so
+    the plots and the table line up with the images, and the table has a row per node."""
+    node = RerunViewer(context=NodeContext(out_dir=tmp_path))
+    wall = 1.8e9  # seconds since 1970, as telemetry stamps its statuses
+    node.process("poses", Pose(seq=7, stamp=0.5))
+    node.process(
+        "status",
+        Status(
+            seq=0,
+            stamp=wall,
+            node="camera",
+            state="running",
+            values={"type": "TumReader", "rate_hz": 15.0, "in": 0},
+        ),
+    )
+    node.process("poses", Pose(seq=8, stamp=0.6))
+    node.process("poses", Pose(seq=6, stamp=0.4))  # late: does not move "now" back
+    node.process(
+        "status",
+        Status(
+            seq=0,
+            stamp=wall + 1,
+            node="tracker",
+            state="error",
+            values={"rate_hz": 14.5, "error": "lost | track"},
+        ),
+    )
+    node.finish()
+    node.close()
+    store = rr.chunk.RrdReader(tmp_path / "viewer.rrd").stream().collect()
+    frames_at, stamps_at, tables = {}, {}, []
+    for chunk in store.stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        frames_at.setdefault(chunk.entity_path, []).extend(batch.column("frame").to_pylist())
+        stamps_at.setdefault(chunk.entity_path, []).extend(
+            t.total_seconds() for t in batch.column("stamp").to_pylist()
+        )
+        if chunk.entity_path == "/status":
+            tables += [t[0] for t in batch.column("TextDocument:text").to_pylist()]
+    assert frames_at["/plots/rate_hz/camera"] == [7]
+    assert frames_at["/plots/rate_hz/tracker"] == [8]
+    assert stamps_at["/plots/rate_hz/tracker"] == pytest.approx([0.6])
+    lines = tables[-1].splitlines()
+    assert len(lines) == 2 + 2  # heading, rule, camera, tracker (in arrival order)
+    assert lines[2].startswith("| camera | TumReader | running | 0 |")
+    assert "15.0" in lines[2] and "14.5" in lines[3] and "lost / track" in lines[3]
+
+
+def test_ground_truth_once_per_frame_in_any_order(tmp_path: Path) -> None:
+    node = RerunViewer(context=NodeContext(out_dir=tmp_path), images=False)
+    fs = frames(4)
+    # the frames run ahead of the poses, as they do through a tracker
+    for f in fs[:2]:
+        node.process("frames", f)
+    for k, f in enumerate(fs):
+        node.process("poses", Pose(seq=f.seq, stamp=f.stamp, T=f.gt_pose, gt_pose=f.gt_pose))
+        if k + 2 < len(fs):
+            node.process("frames", fs[k + 2])
+    node.finish()
+    node.close()
+    assert node.summary()["gt_poses"] == 4
+    assert rows_per_entity(tmp_path / "viewer.rrd")["/world/ground_truth"] == 4
 
 
 def test_image_every_thins_images_only(tmp_path: Path) -> None:
@@ -219,12 +288,16 @@ def test_blueprint_in_the_file_lays_out_the_views(tmp_path: Path) -> None:
             name = batch.column("ViewBlueprint:display_name").to_pylist()[0][0]
             views[name] = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
     assert views == {
-        "scene": "3D",
-        "colour": "2D",
-        "depth": "2D",
+        "scene": "3D",  # the thesis's visualisation window
+        "status": "TextDocument",  # its main window: the nodes' table, images, plots
         "colour (raw)": "2D",
         "depth (raw)": "2D",
-        "status": "TimeSeries",
+        "colour": "2D",
+        "depth": "2D",
+        "rates": "TimeSeries",
+        "queues and drops": "TimeSeries",
+        "latency": "TimeSeries",
+        "tracking": "TimeSeries",
     }
 
 

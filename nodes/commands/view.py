@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from urllib.parse import quote
 
 import yaml
 
@@ -78,6 +79,12 @@ def find_recordings(target: Path) -> tuple[list[Path], str | None]:
     return [], why
 
 
+def web_url(host: str, web_port: int, grpc_port: int) -> str:
+    """The web viewer's page with the recording's gRPC address in its `url` parameter."""
+    source = quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
+    return f"http://{host}:{web_port}/?url={source}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rvdslam view",
@@ -99,6 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--port", type=int, default=9090, help="with --web: the web viewer's HTTP port (9090)"
+    )
+    p.add_argument(
+        "--grpc-port",
+        type=int,
+        default=9876,
+        help="with --web: the gRPC port the page loads the recording from (9876)",
     )
     p.add_argument("-v", "--verbose", action="count", default=0, help="with --print: more detail")
     return p
@@ -123,8 +136,10 @@ def main(argv: list[str]) -> int:
     elif args.verify:
         cmd = [exe, "rrd", "verify", *paths]
     elif args.web:
-        cmd = [exe, "--serve-web", "--web-viewer-port", str(args.port), *paths]
-        print(f"serving the web viewer on http://localhost:{args.port} (Ctrl-C to stop)")
+        cmd = [exe, "--serve-web", "--web-viewer-port", str(args.port)]
+        cmd += ["--port", str(args.grpc_port), *paths]
+        print(f"serving the web viewer on {web_url('localhost', args.port, args.grpc_port)}")
+        print("(from another machine: this machine's address instead of localhost; Ctrl-C stops)")
     else:
         cmd = [exe, *paths]
     if not (args.print or args.verify):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +17,8 @@ from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame, Status
 from rvdslam.runtime.node import Emitted, Params, Sink
 
 # Entity paths: the 3D scene lives under `world` (the map frame, optical: x right, y down,
-# z forward), the 2D inputs before filtering under `input`, time series under `plots`.
+# z forward), the 2D inputs before filtering under `input`, time series under `plots`, the
+# status table (the thesis's main window) at `status`.
 WORLD = "world"
 CAMERA = "world/camera"
 IMAGE = "world/camera/image"  # the pinhole: a frustum in 3D, the filtered images under it
@@ -27,6 +29,26 @@ MESH = "world/mesh"
 ORIGIN = "world/origin"
 RAW = "input"
 PLOTS = "plots"
+STATUS = "status"
+# trajectory line widths: negative radii are UI points (rr.Radius.ui_points); the ground
+# truth is wider, so it still shows around an estimate that follows it closely
+LINE, GT_LINE = -2.0, -3.5
+TRACKING = "plots/tracking"
+# telemetry figures plotted per node, as `plots/<key>/<node>`: (status key, legend suffix)
+NODE_SERIES = {"rate_hz": "", "queue": " queue", "drops": " drops", "latency_ms": ""}
+# the status table's columns: (heading, status key, format)
+TABLE = (
+    ("node", "node", "{}"),
+    ("type", "type", "{}"),
+    ("state", "state", "{}"),
+    ("in", "in", "{}"),
+    ("out", "out", "{}"),
+    ("rate Hz", "rate_hz", "{:.1f}"),
+    ("queue", "queue", "{}"),
+    ("drops", "drops", "{}"),
+    ("latency ms", "latency_ms", "{:.0f}"),
+    ("error", "error", "{}"),
+)
 
 # Rerun 0.41 keeps analytics off when its config says so (`rerun analytics disable`) or when
 # `CI` is set; the spawned viewer gets the latter in its own environment only.
@@ -60,8 +82,11 @@ class RerunViewer(Sink):
     Every input is optional. Frames give the colour and depth images (after filtering, and
     before when the frame still carries `raw_color` / `raw_depth`) and the pinhole; poses move
     the camera and extend the trajectory (and the ground truth when they carry it); the latest
-    mesh replaces the previous one; status messages become per-node rate and drop plots.
-    Everything is on the `frame` (sequence) and `stamp` (seconds) timelines.
+    mesh replaces the previous one; status messages (`@telemetry`) become the status table
+    and per-node plots of rate, queue, drops and latency.
+    Everything is on the `frame` (sequence) and `stamp` (seconds) timelines; a status,
+    stamped with the wall clock, is logged at the newest frame seen so far, so the plots and
+    the status table line up with the images (Rerun's own `log_time` keeps the wall clock).
     """
 
     Params = RerunViewerParams
@@ -76,6 +101,8 @@ class RerunViewer(Sink):
         self.positions: list[np.ndarray] = []
         self.gt_positions: list[np.ndarray] = []
         self.last_gt_seq: int | None = None
+        self.now: tuple[int, float] = (0, 0.0)  # (seq, stamp) of the newest data message
+        self.statuses: dict[str, dict[str, Any]] = {}  # node -> latest status, in arrival order
         self.viewer: subprocess.Popen[bytes] | None = None
         self.url = ""
         self._rec: Any = None  # opened on the first message: constructing a node opens nothing
@@ -100,6 +127,14 @@ class RerunViewer(Sink):
             self.url = str(out)
         elif p.mode == "serve":
             self.url = self._rec.serve_grpc(grpc_port=p.port, default_blueprint=bp)
+            remote = f"rerun+http://{socket.gethostname()}:{p.port}/proxy"
+            self.ctx.log.info(
+                "%s: serving the recording at %s; from another machine: `rerun %s` (the "
+                "server stops with the run)",
+                self.ctx.name,
+                self.url,
+                remote,
+            )
         else:  # spawn: our own process, so the viewer's environment is ours to set
             exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"
             args = [exe, "--port", str(p.port), "--hide-welcome-screen"]
@@ -112,13 +147,17 @@ class RerunViewer(Sink):
             self.url = f"rerun+http://127.0.0.1:{p.port}/proxy"
             self._rec.connect_grpc(self.url, default_blueprint=bp)
 
-    def _time(self, msg: Any) -> None:
-        self.rec.set_time("frame", sequence=int(msg.seq))
-        self.rec.set_time("stamp", duration=float(msg.stamp))
+    def _time(self, seq: int, stamp: float) -> None:
+        self.rec.set_time("frame", sequence=seq)
+        self.rec.set_time("stamp", duration=stamp)
 
     # --- inputs ----------------------------------------------------------------------------
     def process(self, port: str, msg: Any) -> Emitted:
-        self._time(msg)
+        if port == "status":  # wall-clock stamped: shown at the newest data time instead
+            self._time(*self.now)
+        else:
+            self.now = max(self.now, (int(msg.seq), float(msg.stamp)))
+            self._time(int(msg.seq), float(msg.stamp))
         if port == "frames":
             self._frame(msg)
         elif port == "poses":
@@ -168,16 +207,18 @@ class RerunViewer(Sink):
             rr.TransformAxes3D(self.params.axis_m),
         )
         self.positions.append(T[:3, 3].copy())
-        self.rec.log(TRAJECTORY, rr.LineStrips3D([np.array(self.positions)], colors=[255, 140, 0]))
-        self.rec.log(f"{PLOTS}/tracking_ok", rr.Scalars(float(m.tracking_ok)))
+        strip = rr.LineStrips3D([np.array(self.positions)], colors=[255, 140, 0], radii=LINE)
+        self.rec.log(TRAJECTORY, strip)
+        self.rec.log(f"{TRACKING}/ok", rr.Scalars(float(m.tracking_ok)))
         if np.isfinite(m.quality):
-            self.rec.log(f"{PLOTS}/quality", rr.Scalars(float(m.quality)))
+            self.rec.log(f"{TRACKING}/quality", rr.Scalars(float(m.quality)))
         if m.gt_pose is not None:
             self._gt(m.seq, m.gt_pose)
 
     def _gt(self, seq: int, T_gt: np.ndarray) -> None:
-        """Ground truth arrives with frames and poses alike: log each sequence number once."""
-        if self.last_gt_seq == seq:
+        """Ground truth arrives with frames and poses alike, interleaved: log each sequence
+        number once, in order (a reset starts the count again)."""
+        if self.last_gt_seq is not None and seq <= self.last_gt_seq:
             return
         rr = self.rr
         self.last_gt_seq = seq
@@ -190,7 +231,7 @@ class RerunViewer(Sink):
         )
         self.gt_positions.append(T[:3, 3].copy())
         strip = np.array(self.gt_positions)
-        self.rec.log(GT_TRAJECTORY, rr.LineStrips3D([strip], colors=[0, 200, 80]))
+        self.rec.log(GT_TRAJECTORY, rr.LineStrips3D([strip], colors=[0, 200, 80], radii=GT_LINE))
 
     def _mesh(self, m: Mesh) -> None:
         rr = self.rr
@@ -209,16 +250,27 @@ class RerunViewer(Sink):
         )
 
     def _status(self, s: Status) -> None:
-        for key in ("rate_hz", "drops", "queue"):
+        """Per-node plots, and the status table the thesis's main window showed."""
+        rr = self.rr
+        if s.node not in self.statuses:  # name the node's series once, for the legends
+            for key, suffix in NODE_SERIES.items():
+                path = f"{PLOTS}/{key}/{s.node}"
+                self.rec.log(path, rr.SeriesLines(names=s.node + suffix), static=True)
+        self.statuses[s.node] = {"node": s.node, "state": s.state, **s.values}
+        for key in NODE_SERIES:
             value = s.values.get(key)
-            if isinstance(value, int | float):
-                self.rec.log(f"{PLOTS}/nodes/{s.node}/{key}", self.rr.Scalars(float(value)))
+            if isinstance(value, int | float) and not isinstance(value, bool):
+                self.rec.log(f"{PLOTS}/{key}/{s.node}", rr.Scalars(float(value)))
+        self.rec.log(
+            STATUS, rr.TextDocument(status_table(self.statuses), media_type="text/markdown")
+        )
 
     def reset(self) -> None:
         """Forget the trajectories and the mesh; the recording itself goes on."""
         self.positions.clear()
         self.gt_positions.clear()
         self.last_gt_seq = None
+        self.now = (0, 0.0)
         if self._rec is None:
             return
         for path in (TRAJECTORY, GT_TRAJECTORY, MESH):
@@ -256,25 +308,63 @@ class RerunViewer(Sink):
         return {"mode": self.params.mode, "target": self.url, **self.counts}
 
 
+def status_table(statuses: dict[str, dict[str, Any]]) -> str:
+    """The nodes' latest statuses as a markdown table, one row per node in arrival order
+    (the telemetry publishes in graph order, so sources come first, as in the thesis)."""
+
+    def cell(s: dict[str, Any], key: str, fmt: str) -> str:
+        value = s.get(key)
+        if value is None or value == "":
+            return "-" if key not in ("type", "error") else ""
+        try:
+            text = fmt.format(value)
+        except (TypeError, ValueError):
+            text = str(value)
+        return text.replace("|", "/").replace("\n", " ")[:60]
+
+    rows = ["| " + " | ".join(h for h, _, _ in TABLE) + " |", "|" + "---|" * len(TABLE)]
+    for s in statuses.values():
+        rows.append("| " + " | ".join(cell(s, k, f) for _, k, f in TABLE) + " |")
+    return "\n".join(rows)
+
+
 def blueprint() -> Any:
-    """The thesis's two windows side by side: the 3D scene, and images over time series."""
+    """The thesis's two windows side by side. Left, the visualisation window: the 3D scene
+    with the camera frustum and axes, the origin, both trajectories and the mesh. Right, the
+    main window: the nodes' status table over the images before and after filtering, over
+    the time series (rates, queues and drops, latency, tracking) in tabs."""
     import rerun.blueprint as rrb
+
+    def plot(name: str, *keys: str) -> Any:
+        return rrb.TimeSeriesView(
+            name=name, origin=PLOTS, contents=[f"{PLOTS}/{k}/**" for k in keys]
+        )
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="scene", origin=WORLD),
+            # the depth image would also show here, as a point cloud over the mesh: left out
+            rrb.Spatial3DView(
+                name="scene", origin=WORLD, contents=["$origin/**", f"- {IMAGE}/depth"]
+            ),
             rrb.Vertical(
-                rrb.Horizontal(
-                    rrb.Spatial2DView(name="colour", origin=IMAGE, contents=f"{IMAGE}/color"),
-                    rrb.Spatial2DView(name="depth", origin=IMAGE, contents=f"{IMAGE}/depth"),
-                ),
-                rrb.Horizontal(
+                rrb.TextDocumentView(name="status", origin=STATUS),
+                rrb.Grid(
                     rrb.Spatial2DView(name="colour (raw)", origin=f"{RAW}/color"),
                     rrb.Spatial2DView(name="depth (raw)", origin=f"{RAW}/depth"),
+                    rrb.Spatial2DView(name="colour", origin=IMAGE, contents=f"{IMAGE}/color"),
+                    rrb.Spatial2DView(name="depth", origin=IMAGE, contents=f"{IMAGE}/depth"),
+                    grid_columns=2,
                 ),
-                rrb.TimeSeriesView(name="status", origin=PLOTS),
+                rrb.Tabs(
+                    plot("rates", "rate_hz"),
+                    plot("queues and drops", "queue", "drops"),
+                    plot("latency", "latency_ms"),
+                    plot("tracking", "tracking"),
+                ),
+                row_shares=[1.5, 3, 1.4],
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline="frame", play_state="following", state="collapsed"),
         collapse_panels=True,
     )
