@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import open3d as o3d
@@ -12,10 +10,9 @@ import pytest
 from rvdslam.nodes import se3, tum
 from rvdslam.nodes.trackers.difodo import Difodo, pyramid_down, subsample_depth
 from rvdslam.runtime.messages import RGBDFrame
+from tests.conftest import REDKITCHEN
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "redkitchen-50"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/redkitchen-50")
+DATA = REDKITCHEN
 
 # A deliberately non-square, off-centre camera: the tracker must use the real intrinsics.
 W, H = 320, 240

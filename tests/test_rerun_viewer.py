@@ -18,8 +18,9 @@ from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
 from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame, Status
 from rvdslam.runtime.node import NodeContext
 from rvdslam.runtime.registry import resolve
+from tests.conftest import REDKITCHEN
 
-DATA = Path("/work/shared/data/redkitchen-50")
+DATA = REDKITCHEN
 N = 12
 
 

@@ -12,10 +12,9 @@ import pytest
 from rvdslam.nodes import tum
 from rvdslam.nodes.drivers.tum_reader import BadFrameError, RecordingError, TumReader
 from rvdslam.runtime.registry import resolve
+from tests.conftest import REDKITCHEN
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "redkitchen-50"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/redkitchen-50")
+DATA = REDKITCHEN
 
 
 def _copy(tmp_path: Path, n: int = 6) -> Path:

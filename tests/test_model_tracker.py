@@ -1,0 +1,151 @@
+"""model_tracker: frame-to-model tracking on the shipped scenario arc and on redkitchen-50.
+
+Frames: `recordings/scenario-arc` (60 frames, 32 deg of spin, 0.90 m of camera path in the
+target frame) read with `tum_reader` and box-filtered (v_max 380 cuts the lab floor), and the
+50 real Kinect frames of redkitchen-50. Tolerances are about 1.5x what was measured here
+(2026-12, the figures next to each case); the runs are short so the file stays fast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rvdslam.nodes import metrics, se3
+from rvdslam.nodes.drivers.tum_reader import TumReader
+from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.trackers.model_tracker import ModelTracker
+from rvdslam.runtime.messages import Mesh, Pose, PosedFrame, RGBDFrame
+
+from .conftest import REDKITCHEN, REPO
+
+ARC = REPO / "recordings" / "scenario-arc"
+
+
+@pytest.fixture(scope="module")
+def arc() -> list[RGBDFrame]:
+    box = BoxFilter(v_max=380)
+    frames = [
+        box.process("frames", e["frames"])["frames"] for e in TumReader(path=str(ARC)).generate()
+    ]
+    assert len(frames) == 60
+    return frames
+
+
+@pytest.fixture(scope="module")
+def kitchen() -> list[RGBDFrame]:
+    if not REDKITCHEN.exists():
+        pytest.skip(f"real data not found at {REDKITCHEN}")
+    return [e["frames"] for e in TumReader(path=str(REDKITCHEN)).generate()]
+
+
+def run(tracker: ModelTracker, frames: list[RGBDFrame]) -> tuple[list[Pose], list[Mesh]]:
+    poses, meshes = [], []
+    for f in frames:
+        out = tracker.process("frames", f)
+        by_port: dict[str, list] = {}
+        for port, msg in out:
+            by_port.setdefault(port, []).append(msg)
+        (pose,), (posed,) = by_port["poses"], by_port["frames"]
+        assert isinstance(posed, PosedFrame)
+        np.testing.assert_array_equal(posed.pose, pose.T)
+        poses.append(pose)
+        meshes += by_port.get("mesh", [])
+    return poses, meshes
+
+
+def errors(poses: list[Pose], frames: list[RGBDFrame]) -> tuple[float, float, float, float]:
+    """ATE RMSE [m], RPE RMSE over 1 frame [m] and [deg], end drift [m]."""
+    est = np.array([p.T for p in poses])
+    ref = np.array([se3.inv(frames[0].gt_pose) @ f.gt_pose for f in frames])
+    rpe = metrics.rpe(ref, est, delta=1)
+    drift = metrics.end_drift(ref, est)
+    return metrics.ate(ref, est).trans_m.rmse, rpe.trans_m.rmse, rpe.rot_deg.rmse, drift.trans_m
+
+
+# Measured (5 mm voxels, 8^3 blocks): difodo ATE 2.4 mm, RPE 1.4 mm 0.08 deg, end drift 8 mm
+# over the 32 deg arc (Open3D's own t.pipelines.slam on the same frames: ATE 5.8 mm, RPE
+# 2.3 mm 0.08 deg, end drift 34 mm; see bench/model_tracker.py).
+ARC_CASES = {
+    "difodo": ({"method": "difodo"}, 0.004, 0.0025, 0.12, 0.015),
+}
+
+
+@pytest.mark.parametrize("case", list(ARC_CASES))
+def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
+    params, ate_max, rpe_t_max, rpe_r_max, drift_max = ARC_CASES[case]
+    tracker = ModelTracker(block_resolution=8, mesh_every_frames=20, **params)
+    poses, meshes = run(tracker, arc)
+    assert all(p.tracking_ok for p in poses)
+    np.testing.assert_allclose(poses[0].T, np.eye(4))
+    ate, rpe_t, rpe_r, drift = errors(poses, arc)
+    print(
+        f"{case}: ATE {ate * 1e3:.2f} mm RPE {rpe_t * 1e3:.2f} mm {rpe_r:.3f} deg drift {drift * 1e3:.1f} mm"
+    )
+    assert ate < ate_max and rpe_t < rpe_t_max and rpe_r < rpe_r_max and drift < drift_max
+    # the model's mesh every 20 fused frames, and the final one at the end of the stream
+    assert len(meshes) == 3 and tracker.finish() is None
+    assert len(meshes[-1].vertices) > 1000 and meshes[-1].seq == arc[-1].seq
+    assert tracker.summary()["frames_fused"] == 60
+
+
+# 10 mm voxels keep it fast (a whole room at 640x480); measured ATE 5.3 mm, RPE 2.6 mm
+# 0.09 deg, end drift 23 mm over 0.25 m and 32 deg
+KITCHEN_MAX = (0.008, 0.004, 0.035)
+
+
+def test_kitchen_accuracy(kitchen: list[RGBDFrame]) -> None:
+    """A whole room at 10 mm voxels (real Kinect v1, KinectFusion ground truth)."""
+    tracker = ModelTracker(method="difodo", voxel_size=0.01, block_resolution=8)
+    poses, _ = run(tracker, kitchen)
+    assert all(p.tracking_ok for p in poses)
+    ate, rpe_t, rpe_r, drift = errors(poses, kitchen)
+    print(
+        f"kitchen: ATE {ate * 1e3:.2f} mm RPE {rpe_t * 1e3:.2f} mm {rpe_r:.3f} deg drift {drift * 1e3:.1f} mm"
+    )
+    assert ate < KITCHEN_MAX[0] and rpe_t < KITCHEN_MAX[1] and drift < KITCHEN_MAX[2]
+
+
+def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:
+    tracker = ModelTracker(method="difodo", block_resolution=8)
+    blank = arc[3].replace(depth=np.zeros_like(arc[3].depth))
+    poses, _ = run(tracker, [*arc[:3], blank, *arc[4:8]])
+    assert [p.tracking_ok for p in poses] == [True, True, True, False, True, True, True, True]
+    np.testing.assert_array_equal(poses[3].T, poses[2].T)  # lost: the pose is held ...
+    assert tracker.volume.frames_integrated == 7  # ... and the frame is not fused
+    assert tracker.summary()["frames_lost"] == 1
+    truth = se3.inv(arc[0].gt_pose) @ arc[7].gt_pose  # 0.10 m from frame 0
+    assert np.linalg.norm(poses[-1].T[:3, 3] - truth[:3, 3]) < 0.01
+
+
+def test_first_frame_blank_then_starts(arc: list[RGBDFrame]) -> None:
+    tracker = ModelTracker(method="difodo", block_resolution=8)
+    blank = arc[0].replace(depth=np.zeros_like(arc[0].depth))
+    poses, _ = run(tracker, [blank, arc[0], arc[1]])
+    assert [p.tracking_ok for p in poses] == [False, True, True]
+    assert tracker.finish() is not None  # two fused frames: a mesh at the end
+
+
+def test_reset_clears_model_and_pose(arc: list[RGBDFrame]) -> None:
+    tracker = ModelTracker(method="difodo", block_resolution=8)
+    run(tracker, arc[:6])
+    assert tracker.volume.active_blocks > 0 and not np.allclose(tracker.T_map_camera, np.eye(4))
+    tracker.reset()
+    assert tracker.volume.active_blocks == 0 and tracker.volume.frames_integrated == 0
+    np.testing.assert_array_equal(tracker.T_map_camera, np.eye(4))
+    assert tracker.finish() is None  # nothing fused since the reset: no mesh
+    # it starts again from the identity, with a fresh model
+    poses, _ = run(tracker, arc[10:13])
+    np.testing.assert_allclose(poses[0].T, np.eye(4))
+    truth = se3.inv(arc[10].gt_pose) @ arc[12].gt_pose
+    assert np.linalg.norm(poses[2].T[:3, 3] - truth[:3, 3]) < 0.005
+
+
+def test_icp_tracks_the_arc_start(arc: list[RGBDFrame]) -> None:
+    """The icp aligner on the first frames (measured: ATE 5 mm over 12 frames)."""
+    tracker = ModelTracker(method="icp", block_resolution=8)
+    poses, _ = run(tracker, arc[:12])
+    assert all(p.tracking_ok for p in poses)
+    assert all(0.3 < p.quality <= 1.0 for p in poses)
+    ate, _, _, _ = errors(poses, arc[:12])
+    assert ate < 0.01
