@@ -242,6 +242,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     from rvdslam.runtime.runs import attach_log, new_run_dir, save_resolved
 
     graph = _load(args)
+    endpoints = _endpoints(args, graph)
+    others = set(graph.machine_names()) - {args.machine}
+    if (
+        args.machine
+        and args.process is None
+        and others
+        and not (endpoints["listen"] or endpoints["connect"])
+    ):
+        console.print(
+            f"[red]error:[/] {args.graph}: --machine {args.machine}: no endpoints to reach "
+            f"{', '.join(sorted(others))}; give them in the graph's `machines:`, a --hosts file, "
+            "or --listen/--connect"
+        )
+        return EXIT_USAGE
     out = args.out or new_run_dir(graph.name, args.machine)
     if args.process is None:
         save_resolved(graph, out)
@@ -255,7 +269,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         wait_s=args.wait if args.process is None else (args.wait or 60.0),
         drain_s=args.drain,
         quiet=args.quiet,
-        **_endpoints(args, graph),
+        **endpoints,
     )
     code = Executor(graph, opts).run()
     if args.process is None and not args.quiet:
