@@ -63,11 +63,13 @@ def errors(poses: list[Pose], frames: list[RGBDFrame]) -> tuple[float, float, fl
     return metrics.ate(ref, est).trans_m.rmse, rpe.trans_m.rmse, rpe.rot_deg.rmse, drift.trans_m
 
 
-# Measured (5 mm voxels, 8^3 blocks): difodo ATE 2.4 mm, RPE 1.4 mm 0.08 deg, end drift 8 mm
-# over the 32 deg arc (Open3D's own t.pipelines.slam on the same frames: ATE 5.8 mm, RPE
-# 2.3 mm 0.08 deg, end drift 34 mm; see bench/model_tracker.py).
+# Measured (5 mm voxels, 8^3 blocks), over the 32 deg arc: icp ATE 2.3 mm, RPE 1.1 mm
+# 0.04 deg, end drift 10 mm; difodo 2.4 mm, 1.4 mm 0.08 deg, 8 mm. Open3D's own
+# t.pipelines.slam on the same frames: ATE 5.7 mm, RPE 2.3 mm 0.07 deg, end drift 34 mm
+# (bench/model_tracker.py).
 ARC_CASES = {
-    "difodo": ({"method": "difodo"}, 0.004, 0.0025, 0.12, 0.015),
+    "icp": ({"method": "icp"}, 0.0035, 0.0017, 0.07, 0.015),
+    "difodo": ({"method": "difodo"}, 0.0036, 0.0022, 0.12, 0.013),
 }
 
 
@@ -77,6 +79,8 @@ def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
     tracker = ModelTracker(block_resolution=8, mesh_every_frames=20, **params)
     poses, meshes = run(tracker, arc)
     assert all(p.tracking_ok for p in poses)
+    if case == "icp":  # the fraction of the frame's pixels matched in the model view
+        assert all(0.4 < p.quality <= 1.0 for p in poses)
     np.testing.assert_allclose(poses[0].T, np.eye(4))
     ate, rpe_t, rpe_r, drift = errors(poses, arc)
     print(
@@ -89,21 +93,27 @@ def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
     assert tracker.summary()["frames_fused"] == 60
 
 
-# 10 mm voxels keep it fast (a whole room at 640x480); measured ATE 5.3 mm, RPE 2.6 mm
-# 0.09 deg, end drift 23 mm over 0.25 m and 32 deg
-KITCHEN_MAX = (0.008, 0.004, 0.035)
+# 10 mm voxels keep it fast (a whole room at 640x480). Measured: icp ATE 7.2 mm, RPE 2.3 mm
+# 0.09 deg, end drift 19 mm; difodo ATE 5.3 mm, RPE 2.6 mm 0.09 deg, end drift 23 mm (over
+# 0.25 m and 32 deg of camera motion). Open3D SLAM at 5 mm: ATE 5.5 mm, end drift 32 mm.
+KITCHEN_CASES = {
+    "icp": ({"method": "icp"}, 0.011, 0.0035, 0.03),
+    "difodo": ({"method": "difodo"}, 0.008, 0.004, 0.035),
+}
 
 
-def test_kitchen_accuracy(kitchen: list[RGBDFrame]) -> None:
+@pytest.mark.parametrize("case", list(KITCHEN_CASES))
+def test_kitchen_accuracy(kitchen: list[RGBDFrame], case: str) -> None:
     """A whole room at 10 mm voxels (real Kinect v1, KinectFusion ground truth)."""
-    tracker = ModelTracker(method="difodo", voxel_size=0.01, block_resolution=8)
+    params, ate_max, rpe_t_max, drift_max = KITCHEN_CASES[case]
+    tracker = ModelTracker(voxel_size=0.01, block_resolution=8, **params)
     poses, _ = run(tracker, kitchen)
     assert all(p.tracking_ok for p in poses)
     ate, rpe_t, rpe_r, drift = errors(poses, kitchen)
     print(
-        f"kitchen: ATE {ate * 1e3:.2f} mm RPE {rpe_t * 1e3:.2f} mm {rpe_r:.3f} deg drift {drift * 1e3:.1f} mm"
+        f"kitchen {case}: ATE {ate * 1e3:.2f} mm RPE {rpe_t * 1e3:.2f} mm {rpe_r:.3f} deg drift {drift * 1e3:.1f} mm"
     )
-    assert ate < KITCHEN_MAX[0] and rpe_t < KITCHEN_MAX[1] and drift < KITCHEN_MAX[2]
+    assert ate < ate_max and rpe_t < rpe_t_max and drift < drift_max
 
 
 def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:
@@ -139,13 +149,3 @@ def test_reset_clears_model_and_pose(arc: list[RGBDFrame]) -> None:
     np.testing.assert_allclose(poses[0].T, np.eye(4))
     truth = se3.inv(arc[10].gt_pose) @ arc[12].gt_pose
     assert np.linalg.norm(poses[2].T[:3, 3] - truth[:3, 3]) < 0.005
-
-
-def test_icp_tracks_the_arc_start(arc: list[RGBDFrame]) -> None:
-    """The icp aligner on the first frames (measured: ATE 5 mm over 12 frames)."""
-    tracker = ModelTracker(method="icp", block_resolution=8)
-    poses, _ = run(tracker, arc[:12])
-    assert all(p.tracking_ok for p in poses)
-    assert all(0.3 < p.quality <= 1.0 for p in poses)
-    ate, _, _, _ = errors(poses, arc[:12])
-    assert ate < 0.01

@@ -1,0 +1,380 @@
+"""Frame-to-model tracking (KinectFusion, thesis 2.3): align each frame to the fused TSDF model.
+
+Per frame: predict the pose (constant velocity, or the last pose), raycast the model's depth
+from there, align the frame to that synthetic view, then fuse the frame at the aligned pose.
+The model averages many frames, so tracking against it drifts much less than against the
+previous, noisy frame. Two aligners, chosen by `method`:
+
+- `icp`: projective point-to-plane ICP, coarse to fine, one Open3D kernel call per iteration
+  (`t.pipelines.odometry.compute_odometry_result_point_to_plane`), the frame as source and
+  the model view as target. The target's vertex and normal maps come from the raycast depth,
+  smoothed a little: Open3D's ray caster reads the nearest voxel, so its depth is a fine
+  staircase and its normals rough, and `rgbd_odometry_multi_scale` on the raw raycast (as
+  Open3D's own SLAM does) lost half its normals to holes and biased the alignment by mm;
+- `difodo`: our DIFODO (range flow, coarse to fine) with the raycast depth as the previous
+  frame: both images share the predicted view, so DIFODO estimates the small correction.
+
+Only the bounding box of the frame's valid depth is raycast, aligned and fused (a
+box-filtered frame is mostly empty), in sizes that are multiples of 8, which Open3D's ray
+caster needs. No photometric term yet: depth only.
+
+The TSDF work (integration, raycasting, meshing) is `rvdslam.nodes.tsdf_volume.TsdfVolume`, the
+same code as the `tsdf` mapper node, so this one node serves as tracker and mapper.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import cv2
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+from pydantic import Field
+
+from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
+from rvdslam.nodes.trackers.difodo import Difodo
+from rvdslam.nodes.tsdf_volume import Intrinsics, Raycast, TsdfVolume, VolumeParams
+from rvdslam.runtime.messages import Mesh, Pose, PosedFrame, RGBDFrame
+from rvdslam.runtime.node import Emitted
+
+_odometry = o3d.t.pipelines.odometry
+RAYCAST_STEP = 8  # Open3D's ray caster needs image sizes in multiples of this [px]
+
+
+@dataclass
+class _Window:
+    """The part of a frame that is tracked and fused: rows v0:v1, columns u0:u1, with the
+    intrinsics of the crop (principal point shifted) and the frame's valid depth count."""
+
+    v0: int
+    v1: int
+    u0: int
+    u1: int
+    intrinsics: Intrinsics
+    valid: int = 0
+
+    @property
+    def width(self) -> int:
+        return self.u1 - self.u0
+
+    @property
+    def height(self) -> int:
+        return self.v1 - self.v0
+
+    def crop(self, image: np.ndarray) -> np.ndarray:
+        return image[self.v0 : self.v1, self.u0 : self.u1]
+
+
+def _span(lo: int, hi: int, margin: int, step: int, size: int) -> tuple[int, int]:
+    """[lo, hi) widened by `margin`, its length a multiple of `step`, kept inside [0, size)."""
+    lo, hi = max(int(lo) - margin, 0), min(int(hi) + margin, size)
+    length = min(-(-(hi - lo) // step) * step, size - size % step)
+    lo = min(lo, size - length)
+    return lo, lo + length
+
+
+def _vertex_map(z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """HxWx3 float32 camera-frame points of a depth image in metres (NaN where invalid)."""
+    h, w = z.shape
+    x = (np.arange(w, dtype=np.float32) - np.float32(K[0, 2])) / np.float32(K[0, 0])
+    y = (np.arange(h, dtype=np.float32) - np.float32(K[1, 2])) / np.float32(K[1, 1])
+    return np.stack([x[None, :] * z, y[:, None] * z, z], axis=-1)
+
+
+def _smooth_depth(depth: np.ndarray, max_diff: float) -> np.ndarray:
+    """3x3 Gaussian of the valid depth (0 = invalid), NaN where invalid; a pixel whose
+    smoothed depth moves by more than `max_diff` (a depth edge) keeps its own."""
+    valid = (depth > 0).astype(np.float32)
+    num = cv2.GaussianBlur(depth * valid, (3, 3), 0.8, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.GaussianBlur(valid, (3, 3), 0.8, borderType=cv2.BORDER_CONSTANT)
+    smooth = num / np.maximum(den, np.float32(1e-6))
+    out = np.where(np.abs(smooth - depth) <= max_diff, smooth, depth)
+    out[valid == 0] = np.nan
+    return out.astype(np.float32, copy=False)
+
+
+def _normal_map(vertex: np.ndarray) -> np.ndarray:
+    """Unit normals of a vertex map by central differences (NaN at borders and holes)."""
+    normal = np.full_like(vertex, np.nan)
+    du = vertex[1:-1, 2:] - vertex[1:-1, :-2]
+    dv = vertex[2:, 1:-1] - vertex[:-2, 1:-1]
+    n = np.cross(du, dv)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normal[1:-1, 1:-1] = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    return normal
+
+
+class ModelTrackerParams(TrackerParams, VolumeParams):
+    depth_max: float = Field(
+        3.0,
+        gt=0,
+        le=20.0,
+        description="depth beyond which pixels are neither tracked nor fused [m]",
+    )
+    block_resolution: int = Field(
+        8, ge=2, le=32, description="voxels per block edge (8: 4 cm blocks at 5 mm) [voxels]"
+    )
+    method: Literal["icp", "difodo"] = Field(
+        "difodo",
+        description="aligner: difodo (ours, range flow) or icp (projective point-to-plane)",
+    )
+    prediction: Literal["constant_velocity", "last_pose"] = Field(
+        "constant_velocity", description="pose the model is raycast from for each new frame"
+    )
+    icp_iterations: list[Annotated[int, Field(ge=1)]] = Field(
+        [6, 4, 2], min_length=1, description="icp: iterations per pyramid level, coarsest first"
+    )
+    depth_diff: float = Field(
+        0.03, gt=0, description="icp: depth difference above which a pixel pair is an outlier [m]"
+    )
+    depth_huber_delta: float = Field(0.02, gt=0, description="icp: Huber threshold on depth [m]")
+    difodo_levels: int = Field(4, ge=1, le=8, description="difodo: coarse-to-fine levels [1]")
+    difodo_downsample: int = Field(
+        1, ge=1, le=8, description="difodo: take every n-th pixel before the pyramid [px]"
+    )
+    raycast_weight: float = Field(
+        3.0,
+        ge=0,
+        description="fused weight a voxel needs to be raycast (min with frames fused) [frames]",
+    )
+    min_fitness: float = Field(
+        0.2, ge=0, le=1, description="icp: tracking lost when Open3D's fitness is below this"
+    )
+    min_valid_fraction: float = Field(
+        0.01, ge=0, le=1, description="tracking lost when fewer frame (or model) pixels are valid"
+    )
+    roi: bool = Field(
+        True, description="work in the bounding box of the frame's valid depth only (faster)"
+    )
+    roi_margin_px: int = Field(
+        24, ge=0, description="margin around the valid depth's bounding box [px]"
+    )
+    mesh_every_frames: int = Field(
+        0, ge=0, description="emit the model's mesh every N fused frames (0: only at the end)"
+    )
+
+
+class ModelTracker(Tracker):
+    """Frame-to-model tracking against the raycast TSDF model (icp or difodo); emits its mesh.
+
+    Quality: `icp` the fraction of the frame's valid pixels with a correspondence in the raycast,
+    `difodo` the weighted RMS range-flow residual [m]. A frame with too little depth, a model
+    view with too few pixels, a failed or poorly fitting alignment, or a jump the base
+    rejects is tracking lost: the pose is held, the frame is not fused and the velocity is
+    forgotten, so the next frame is aligned to the model seen from the last good pose. The
+    first frame with depth (or the first after `reset`) starts the model at the identity.
+    """
+
+    Params = ModelTrackerParams
+    inputs = {"frames": RGBDFrame}
+    outputs = {"poses": Pose, "frames": PosedFrame, "mesh": Mesh}
+    params: ModelTrackerParams
+
+    def setup(self) -> None:
+        super().setup()
+        p = self.params
+        self.volume = TsdfVolume.from_params(p)
+        self.velocity = np.eye(4)  # last accepted frame-to-frame motion
+        self.criteria = [_odometry.OdometryConvergenceCriteria(n) for n in p.icp_iterations]
+        self.loss = _odometry.OdometryLossParams(
+            depth_outlier_trunc=p.depth_diff, depth_huber_delta=p.depth_huber_delta
+        )
+        self.difodo = (
+            Difodo(
+                ctf_levels=p.difodo_levels,
+                downsample=p.difodo_downsample,
+                max_depth=p.depth_max,
+                max_jump_m=p.max_jump_m,
+                max_jump_deg=p.max_jump_deg,
+            )
+            if p.method == "difodo"
+            else None
+        )
+        self.meshes_emitted = 0
+        self.frames_fused = 0
+        self._since_mesh = 0
+        self._last = (0, 0.0)  # seq and stamp of the last fused frame
+        self._motion = np.eye(4)
+        self._window: _Window | None = None  # this frame's working window
+        self.timing = {"raycast": 0.0, "align": 0.0, "integrate": 0.0}
+
+    # --- tracking ---------------------------------------------------------------------------
+    def estimate(self, frame: RGBDFrame) -> Motion:
+        """Motion since the last tracked frame, from aligning to the model at the prediction."""
+        p = self.params
+        self._window = None
+        if np.count_nonzero(frame.depth) < max(p.min_valid_fraction * frame.depth.size, 1):
+            return Motion(None, quality=0.0)
+        self._window = window = self._roi(frame)
+        if self.volume.frames_integrated == 0:  # first frame: it starts the model
+            self._motion = np.eye(4)
+            return Motion(self._motion, quality=1.0)
+        velocity = self.velocity if p.prediction == "constant_velocity" else np.eye(4)
+        T_pred = self.T_map_camera @ velocity
+        t0 = time.perf_counter()
+        # Voxels seen fewer times than `raycast_weight` are not trusted, but the first frames
+        # must see something: the threshold grows with the frames fused (as Open3D's SLAM).
+        self.volume.weight_threshold = min(float(self.volume.frames_integrated), p.raycast_weight)
+        view = self.volume.raycast(T_pred, window.intrinsics, window.width, window.height)
+        self.volume.weight_threshold = p.weight_threshold
+        t1 = time.perf_counter()
+        self.timing["raycast"] += t1 - t0
+        if np.count_nonzero(view.depth) < max(p.min_valid_fraction * window.valid, 1):
+            return Motion(None, quality=0.0)
+        depth = window.crop(frame.depth)
+        icp = p.method == "icp"
+        result = self._icp(depth, frame, view) if icp else self._difodo(depth, frame, view)
+        self.timing["align"] += time.perf_counter() - t1
+        if result.T_prev_curr is None:
+            return result
+        self._motion = velocity @ result.T_prev_curr  # T_last_curr = T_last_pred @ T_pred_curr
+        return result._replace(T_prev_curr=self._motion)
+
+    def _roi(self, frame: RGBDFrame) -> _Window:
+        """The bounding box of the frame's valid depth, widened by `roi_margin_px` and to a
+        multiple of 8 and of the pyramid step (a box-filtered frame is mostly empty: raycast,
+        align and fuse only where the target is)."""
+        p = self.params
+        valid = frame.depth > 0
+        rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+        # Pyramid levels halve the window exactly, and Open3D's ray caster reads its range
+        # map at (u // 8, v // 8): a size not a multiple of 8 reads past that map, and rays
+        # then march for minutes (seen here: a 240x180 window hung). Multiples of 8 it is.
+        levels = len(p.icp_iterations) if p.method == "icp" else p.difodo_levels
+        pyramid = 2 ** (levels - 1) * (1 if p.method == "icp" else p.difodo_downsample)
+        step = math.lcm(pyramid, RAYCAST_STEP)
+        h, w = frame.depth.shape
+        if not p.roi:
+            rows, cols, margin = np.array([0, h - 1]), np.array([0, w - 1]), 0
+        else:
+            margin = p.roi_margin_px
+        v0, v1 = _span(rows[0], rows[-1] + 1, margin, step, h)
+        u0, u1 = _span(cols[0], cols[-1] + 1, margin, step, w)
+        intrinsics = (frame.fx, frame.fy, frame.cx - u0, frame.cy - v0)
+        return _Window(v0, v1, u0, u1, intrinsics, int(np.count_nonzero(valid)))
+
+    def _icp(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast) -> Motion:
+        """T_pred_curr by projective point-to-plane ICP of the frame (source) onto the raycast
+        (target: vertex and normal maps of the smoothed model depth), coarse to fine."""
+        p = self.params
+        z = depth.astype(np.float32) * np.float32(1.0 / frame.depth_scale)
+        z[(z <= 0) | (z > p.depth_max)] = np.nan
+        # Open3D's ray caster reads the nearest voxel, so its depth is a fine staircase along
+        # the voxel grid; its TSDF-gradient normals are as rough. Smoothing the depth a little
+        # (depth-aware) and taking normals from the smoothed surface removed most of the bias
+        # this left in the alignment (measured on the scenario: see the tests).
+        model = _smooth_depth(view.depth, p.depth_diff)
+        fx, fy, cx, cy = self._window.intrinsics
+        T = o3c.Tensor(np.eye(4))
+        levels = len(p.icp_iterations)
+        result = None
+        try:
+            for level, iterations in enumerate(p.icp_iterations):
+                s = 2 ** (levels - 1 - level)  # coarse pixel (v, u) sits on fine (s v, s u)
+                K = np.array([[fx / s, 0, cx / s], [0, fy / s, cy / s], [0, 0, 1.0]])
+                source = o3c.Tensor(_vertex_map(z[::s, ::s], K))
+                tv = _vertex_map(model[::s, ::s], K)
+                tn = o3c.Tensor(_normal_map(tv))
+                tv = o3c.Tensor(tv)
+                Kt = o3c.Tensor(K)
+                previous = (0.0, 1.0)
+                for _ in range(iterations):
+                    result = _odometry.compute_odometry_result_point_to_plane(
+                        source, tv, tn, Kt, T, p.depth_diff, p.depth_huber_delta
+                    )
+                    T = result.transformation @ T
+                    now = (float(result.inlier_rmse), float(result.fitness))
+                    if abs(now[1] - previous[1]) < 1e-6 * previous[1] and abs(
+                        now[0] - previous[0]
+                    ) < 1e-6 * max(previous[0], 1e-12):
+                        break
+                    previous = now
+        except RuntimeError:  # degenerate system (too few correspondences)
+            return Motion(None, quality=0.0)
+        # Open3D divides the inliers by every pixel of the image: count valid ones instead
+        fitness = float(result.fitness) * z.size / max(self._window.valid, 1)
+        if fitness < p.min_fitness:
+            return Motion(None, quality=fitness)
+        return Motion(T.numpy(), quality=fitness)
+
+    def _difodo(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast) -> Motion:
+        """T_pred_curr by DIFODO with the raycast (in metres) as the previous depth image."""
+        d = self.difodo
+        fx, fy, cx, cy = self._window.intrinsics
+        k = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
+        old, old_k = d.pyramid(RGBDFrame(depth=view.depth, depth_scale=1.0, **k))
+        new, new_k = d.pyramid(RGBDFrame(depth=depth, depth_scale=frame.depth_scale, **k))
+        # The raycast is at the prediction: the expected correction is zero, so DIFODO's
+        # velocity filter leans poorly constrained directions towards the prediction.
+        d._xi_pred = np.zeros(6)
+        solved = d._solve(old, old_k, new, new_k)
+        if solved is None:
+            return Motion(None, quality=float("nan"))
+        T, quality, covariance = solved
+        return Motion(T, quality=quality, covariance=covariance)
+
+    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
+        """Fuse an accepted frame at its pose; a lost one only forgets the velocity."""
+        if not ok:
+            self.velocity = np.eye(4)
+            return
+        self.velocity = self._motion
+        t0 = time.perf_counter()
+        # Fusing the window is fusing the frame: voxels outside it project onto no depth.
+        w = self._window
+        color = frame.color if self.params.color else None
+        if color is not None and color.shape[:2] == frame.depth.shape:
+            color = w.crop(color)
+        elif color is not None:  # colour of another size: fuse the whole frame
+            w = _Window(0, frame.height, 0, frame.width, (frame.fx, frame.fy, frame.cx, frame.cy))
+        self.volume.integrate(
+            w.crop(frame.depth), color, w.intrinsics, self.T_map_camera, frame.depth_scale
+        )
+        self.timing["integrate"] += time.perf_counter() - t0
+        self.frames_fused += 1
+        self._since_mesh += 1
+        self._last = (frame.seq, frame.stamp)
+
+    # --- the node ---------------------------------------------------------------------------
+    def process(self, port: str, msg: RGBDFrame) -> Emitted:
+        out: list[tuple[str, Any]] = list(super().process(port, msg).items())
+        every = self.params.mesh_every_frames
+        if every and self._since_mesh >= every:
+            out.append(("mesh", self._mesh()))
+        return out
+
+    def finish(self) -> Emitted:
+        """The final mesh, unless the last one already holds every fused frame."""
+        if self.frames_fused == 0:
+            self.ctx.log.warning("%s: no frame fused, no mesh", self.ctx.name)
+            return None
+        return {"mesh": self._mesh()} if self._since_mesh else None
+
+    def _mesh(self) -> Mesh:
+        m = self.volume.extract_mesh(self.params.weight_threshold)
+        self.meshes_emitted += 1
+        self._since_mesh = 0
+        seq, stamp = self._last
+        return Mesh(
+            seq=seq,
+            stamp=stamp,
+            vertices=m.vertices,
+            triangles=m.triangles,
+            colors=m.colors,
+            normals=m.normals,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        n = max(self.frames_seen, 1)
+        return {
+            **super().summary(),
+            "frames_fused": self.frames_fused,
+            "meshes_emitted": self.meshes_emitted,
+            "active_blocks": self.volume.active_blocks,
+            "voxel_memory_mb": self.volume.memory_bytes / 1e6,
+            **{f"{k}_ms_mean": 1000 * v / n for k, v in self.timing.items()},
+        }
