@@ -521,6 +521,24 @@ class Difodo(Tracker):
             self._xi_pred = np.zeros(6)
         self._new = None
 
+    def motion_between(
+        self, old: RGBDFrame, new: RGBDFrame, xi_pred: np.ndarray | None = None
+    ) -> Motion:
+        """Camera motion from `old` to `new` (two depth images of one camera), leaving the
+        tracker's own state alone: for aligning a frame against a synthesised view."""
+        old_levels, old_k = self.pyramid(old)
+        new_levels, new_k = self.pyramid(new)
+        saved = self._xi_pred
+        self._xi_pred = np.zeros(6) if xi_pred is None else np.asarray(xi_pred, dtype=float)
+        try:
+            solved = self._solve(old_levels, old_k, new_levels, new_k)
+        finally:
+            self._xi_pred = saved
+        if solved is None:
+            return Motion(None, quality=float("nan"))
+        T, quality, covariance = solved
+        return Motion(T, quality=quality, covariance=covariance)
+
     def _solve(
         self,
         old: list[np.ndarray],

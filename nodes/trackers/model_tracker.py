@@ -303,19 +303,14 @@ class ModelTracker(Tracker):
 
     def _difodo(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast) -> Motion:
         """T_pred_curr by DIFODO with the raycast (in metres) as the previous depth image."""
-        d = self.difodo
         fx, fy, cx, cy = self._window.intrinsics
         k = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
-        old, old_k = d.pyramid(RGBDFrame(depth=view.depth, depth_scale=1.0, **k))
-        new, new_k = d.pyramid(RGBDFrame(depth=depth, depth_scale=frame.depth_scale, **k))
-        # The raycast is at the prediction: the expected correction is zero, so DIFODO's
-        # velocity filter leans poorly constrained directions towards the prediction.
-        d._xi_pred = np.zeros(6)
-        solved = d._solve(old, old_k, new, new_k)
-        if solved is None:
-            return Motion(None, quality=float("nan"))
-        T, quality, covariance = solved
-        return Motion(T, quality=quality, covariance=covariance)
+        # The raycast is at the prediction: the expected correction is zero (the default
+        # prior), so DIFODO's velocity filter leans poorly constrained directions towards it.
+        return self.difodo.motion_between(
+            RGBDFrame(depth=view.depth, depth_scale=1.0, **k),
+            RGBDFrame(depth=depth, depth_scale=frame.depth_scale, **k),
+        )
 
     def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
         """Fuse an accepted frame at its pose; a lost one only forgets the velocity."""
