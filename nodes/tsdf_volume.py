@@ -27,6 +27,10 @@ from rvdslam.runtime.node import Params
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy [px]
 
+# Open3D's ray caster reports each growth of its range map as a warning, several per frame
+# when the model grows: noise for users, so only errors are shown.
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+
 
 class VolumeParams(Params):
     """The volume's params, for every node that owns a TsdfVolume (mapper, model tracker)."""
