@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rvdslam.runtime.codec import decode, encode, encode_control
+from rvdslam.runtime.codec import CodecError, decode, encode, encode_control
 from rvdslam.runtime.messages import Message
 
 EOS = "eos"
@@ -126,9 +126,6 @@ class Outlet:
         """Whether a consumer in another process is subscribed."""
         return bool(self._pub.matching_status.matching)
 
-    def close(self) -> None:
-        self._pub.undeclare()
-
 
 @dataclass
 class InletStats:
@@ -180,7 +177,7 @@ class Inlet:
         except Exception as exc:  # a bad payload must not kill Zenoh's thread
             with self._wake:
                 self.stats.errors += 1
-                self.error = f"{self.key}: {exc}"
+                self.error = str(exc)
                 self._wake.notify_all()
             return
         if msg is None:
@@ -251,6 +248,9 @@ class InletGroup:
         deadline = time.monotonic() + timeout
         with self.wake:
             while True:
+                for inlet in self.inlets.values():
+                    if inlet.error:  # e.g. another rvdslam version on the other machine
+                        raise CodecError(f"undecodable message on input {inlet.key}: {inlet.error}")
                 ready = [(port, i) for port, i in self.inlets.items() if i.depth]
                 if ready:
                     port, inlet = min(ready, key=lambda pi: pi[1]._items[0].meta.get("sent") or 0.0)

@@ -285,6 +285,9 @@ def _print_outcome(out: Path, code: int) -> None:
         return
     for failure in summary.get("failures", []):
         console.print(f"[red]failure:[/] {failure['message']}", markup=True)
+    if code == EXIT_USAGE:
+        console.print("nothing ran: fix the node's params or inputs above and run again")
+        return
     console.print(
         f"{summary['status']} in {summary['duration_s']:.1f} s (exit {code}); outputs in {out}",
         markup=False,

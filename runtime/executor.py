@@ -35,7 +35,7 @@ from rvdslam.runtime.progress import RunProgress
 
 log = logging.getLogger("rvdslam")
 
-EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 @dataclass
@@ -52,6 +52,10 @@ class RunOptions:
     wait_s: float | None = None  # how long to wait for other processes' nodes (None: forever)
     drain_s: float = 15.0  # after a stop, how long the graph may drain before it is aborted
     quiet: bool = False
+
+
+class NodeBuildError(Exception):
+    """A node refused its params or inputs while being built; nothing has run."""
 
 
 def token_key(graph: str, what: str, node: str) -> str:
@@ -84,6 +88,7 @@ class Executor:
         self._done: set[str] = set()
         self._children: dict[str, subprocess.Popen] = {}
         self._feeds: list[telemetry.Feed] = []
+        self.build_error: str | None = None
         self._stopping_since: float | None = None
         self._started_at = time.time()
 
@@ -107,7 +112,10 @@ class Executor:
                 out_dir=self.opts.out_dir,
                 log=logging.getLogger(f"rvdslam.{spec.name}"),
             )
-            node = spec.build(ctx)
+            try:
+                node = spec.build(ctx)
+            except Exception as exc:  # bad input found by the node itself (a missing file, ...)
+                raise NodeBuildError(f"node {spec.name!r} ({spec.type}): {exc}") from exc
             group = InletGroup()
             for port, i in spec.inputs.items():
                 if i.source_node == TELEMETRY:  # every node's status, fed from the control plane
@@ -230,6 +238,12 @@ class Executor:
                 wanted = [c for c, _ in self.graph.consumers(name, port) if c in self.remote]
                 while wanted and not outlet.matched() and time.monotonic() < deadline:
                     time.sleep(0.01)
+                if wanted and not outlet.matched():
+                    self._fail(
+                        f"{name}/{port} is not reaching {', '.join(wanted)}: check the "
+                        "endpoints (--listen/--connect, machines:)"
+                    )
+                    return False
         return True
 
     # --- running ------------------------------------------------------------------------
@@ -316,7 +330,12 @@ class Executor:
         stop_handlers = self._install_signals()
         server = telem = None
         try:
-            self._build()
+            try:
+                self._build()
+            except NodeBuildError as exc:
+                self.build_error = str(exc)
+                self._fail(self.build_error)
+                return EXIT_USAGE
             self._declare_presence()
             server = control.ControlServer(self.ctl, self.graph.name, self.runners)
             telem = telemetry.Publisher(self.ctl, self.graph.name, self.runners)
@@ -351,6 +370,8 @@ class Executor:
         return code
 
     def _exit_code(self) -> int:
+        if self.build_error:
+            return EXIT_USAGE
         codes = [p.returncode for p in self._children.values()]
         self.interrupted = self.interrupted or EXIT_INTERRUPTED in codes
         child_failed = any(c not in (EXIT_OK, EXIT_INTERRUPTED, None) for c in codes)
@@ -424,9 +445,10 @@ class Executor:
                 processes[group] = data.get("memory", {})
             else:
                 self._fail(f"process {group!r} left no summary (it was killed?)")
-        status = (
-            "failed" if code == EXIT_FAILED else "interrupted" if self.interrupted else "completed"
-        )
+        if code in (EXIT_FAILED, EXIT_USAGE):
+            status = "failed"
+        else:
+            status = "interrupted" if self.interrupted else "completed"
         metrics = {
             n: e["summary"]["metrics"]
             for n, e in nodes.items()

@@ -180,8 +180,9 @@ def load_graph(
     if text is None:
         try:
             text = Path(file).read_text()
-        except OSError as exc:
-            raise GraphError(file, [GraphIssue(f"cannot read graph file: {exc.strerror}")]) from exc
+        except (OSError, UnicodeDecodeError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) else "not a UTF-8 text file"
+            raise GraphError(file, [GraphIssue(f"cannot read graph file: {why}")]) from exc
     try:
         raw = yaml.safe_load(text)
         lines, duplicates = _line_map(text)
@@ -378,12 +379,17 @@ class _Validator:
             entry = nodes_raw[node]
             if not isinstance(entry, dict):
                 continue
+            if not isinstance(entry.get("params") or {}, dict) or not isinstance(
+                entry.get("inputs") or {}, dict
+            ):
+                continue  # reported with the node below
             if key in ("type", "machine", "process"):
                 entry[key] = value
                 if key == "type":
                     type_overridden.add(node)
             elif key.startswith("inputs."):
-                entry.setdefault("inputs", {})[key.split(".", 1)[1]] = value
+                entry["inputs"] = entry.get("inputs") or {}
+                entry["inputs"][key.split(".", 1)[1]] = value
             else:
                 params = entry.setdefault("params", {}) or {}
                 entry["params"] = params

@@ -82,6 +82,7 @@ class NodeRunner:
         self.stop_requested = False  # graceful: a source ends its stream, others drain
         self.abort_requested = False  # hard: leave now, flush what is there
         self._capture: float | None = None
+        self._finishing = False
         self.thread = threading.Thread(target=self._main, name=f"node:{name}", daemon=True)
 
     # --- control (any thread) -----------------------------------------------------------
@@ -134,6 +135,7 @@ class NodeRunner:
             else:
                 self._run_processor()
             self._capture = None
+            self._finishing = True
             last = self.node.finish()  # writers flush here, also on abort
             if not self.abort_requested:
                 self._emit(last)
@@ -153,7 +155,9 @@ class NodeRunner:
             self._on_exit(self)
 
     def _finish_after_error(self) -> None:
-        """After a crash, still give writers the chance to flush what they have."""
+        """After a crash in `process`, still give writers the chance to flush what they have."""
+        if self._finishing:  # it was `finish` itself that failed: do not run it twice
+            return
         with contextlib.suppress(Exception):
             self.node.finish()
 
@@ -199,7 +203,9 @@ class NodeRunner:
             self._count()
 
     def _run_processor(self) -> None:
-        while self._between_messages():
+        # `ctl NODE stop` ends a processor too: it finishes, and its closed inputs no longer
+        # hold its producers back
+        while self._between_messages() and not self.stop_requested:
             item = self.inlets.next(timeout=0.1)
             if item is None:
                 if self.inlets.all_drained or self.abort_requested:

@@ -57,6 +57,10 @@ def resolve(type_name: str) -> type[Node]:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise UnknownNodeType(type_name, f"cannot import {module_name!r}: {exc}") from exc
+    except Exception as exc:  # a plug-in with a bug must be named, not crash the loader
+        raise UnknownNodeType(
+            type_name, f"importing {module_name!r} failed: {type(exc).__name__}: {exc}"
+        ) from exc
     cls = getattr(module, class_name, None)
     if not (isinstance(cls, type) and issubclass(cls, Node)):
         raise UnknownNodeType(type_name, f"{path!r} is not an rvdslam node class")

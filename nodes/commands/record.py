@@ -48,8 +48,12 @@ def main(argv: list[str]) -> int:
     if source is None:
         ap.error(f"{args.graph}: no source with an RGBDFrame output; name one with --from")
     raw = yaml.safe_load(args.graph.read_text())
+    keep = source.split("/")[0]
+    if keep not in raw["nodes"]:
+        ap.error(f"--from {source}: {args.graph} has no node {keep!r}")
+    if "recorder" in raw["nodes"]:
+        ap.error(f"{args.graph} already has a node named 'recorder'")
     if args.only:
-        keep = source.split("/")[0]
         raw["nodes"] = {keep: raw["nodes"][keep]}
     raw["nodes"]["recorder"] = {
         "type": "recorder",

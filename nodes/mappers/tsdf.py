@@ -78,6 +78,9 @@ class Tsdf(Processor):
         t0 = time.perf_counter()
         m = self.volume.extract_mesh()
         seq, stamp = self._last
+        if len(m.vertices) == 0:  # fewer fused frames than weight_threshold: nothing to show
+            self.ctx.log.warning("%s: the model has no surface yet, no mesh", self.ctx.name)
+            return []
         out: list[tuple[str, Any]] = [
             (
                 "mesh",
