@@ -41,24 +41,13 @@ VIEWER = """\
 """
 
 
-def rate(graph: str, tmp: Path, name: str) -> float:
+def rate(graph: str, tmp: Path, name: str, *extra: str) -> float:
+    """Frames the mapper fused per second of streaming."""
     path = tmp / f"{name}.yaml"
     path.write_text(graph)
     out = tmp / name
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rvdslam.runtime.cli",
-            "run",
-            str(path),
-            "--out",
-            str(out),
-            "--quiet",
-        ],
-        cwd=REPO,
-        check=True,
-    )
+    cmd = [sys.executable, "-m", "rvdslam.runtime.cli", "run", str(path), "--out", str(out)]
+    subprocess.run([*cmd, "--quiet", *extra], cwd=REPO, check=True)
     nodes = json.loads((out / "summary.json").read_text())["nodes"]
     frames = nodes["mapper"]["in"]
     return frames / (nodes["mapper"]["last_at"] - nodes["camera"]["first_at"])
@@ -87,6 +76,13 @@ def main() -> None:
             for name, graph in variants.items():
                 rates[name].append(rate(graph, tmp, f"{name}-{i}"))
         plain, same, own = (float(np.median(rates[k])) for k in ("plain", "same", "own"))
+        # live: the recording replayed at its 15 Hz over realtime links, as a user watches it
+        live = {
+            k: rate(
+                g, tmp, f"live-{k}", "--mode", "realtime", "--set", "camera.mode=virtual_camera"
+            )
+            for k, g in variants.items()
+        }
     figure(f"pipeline rate, {args.tracker} + tsdf, no viewer", plain, "Hz")
     figure(
         "pipeline rate, viewer in the same process",
@@ -104,6 +100,16 @@ def main() -> None:
         peer="no viewer",
         goal=">= 0.9",
     )
+
+    for key, label in (("same", "in the same process"), ("own", "in its own process")):
+        figure(
+            f"live 15 Hz replay, viewer {label}",
+            live[key],
+            "Hz",
+            ratio=live[key] / live["plain"],
+            peer="no viewer",
+            goal=">= 0.9",
+        )
 
 
 if __name__ == "__main__":

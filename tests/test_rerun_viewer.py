@@ -63,6 +63,7 @@ def rows_per_entity(path: Path) -> Counter[str]:
 
 
 def run(tmp_path: Path, **params) -> tuple[RerunViewer, Path]:
+    params.setdefault("max_image_hz", 0)  # every image, however fast the test feeds them
     node = RerunViewer(context=NodeContext(name="viewer", out_dir=tmp_path), **params)
     sphere = o3d.geometry.TriangleMesh.create_sphere(radius=0.2, resolution=10)
     for f in frames():

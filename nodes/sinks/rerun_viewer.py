@@ -7,6 +7,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any, Literal
 
@@ -71,6 +72,9 @@ class RerunViewerParams(Params):
         0, ge=0, le=100, description="JPEG-compress colour images at this quality; 0 = raw [-]"
     )
     image_every: int = Field(1, ge=1, description="log the images of every n-th frame [frames]")
+    max_image_hz: float = Field(
+        10.0, ge=0, description="log images at most this often, wall clock; 0: no limit [Hz]"
+    )
     frustum_m: float = Field(0.1, gt=0, description="depth of the drawn camera frustum [m]")
     axis_m: float = Field(0.1, gt=0, description="length of the drawn pose axes [m]")
     application_id: str = Field("rvdslam", description="Rerun application id [-]")
@@ -101,6 +105,7 @@ class RerunViewer(Sink):
         self.positions: list[np.ndarray] = []
         self.gt_positions: list[np.ndarray] = []
         self.last_gt_seq: int | None = None
+        self._last_image = -float("inf")
         self.now: tuple[int, float] = (0, 0.0)  # (seq, stamp) of the newest data message
         self.statuses: dict[str, dict[str, Any]] = {}  # node -> latest status, in arrival order
         self.viewer: subprocess.Popen[bytes] | None = None
@@ -183,6 +188,10 @@ class RerunViewer(Sink):
             self._gt(f.seq, f.gt_pose)
         if not p.images or (self.counts["frames"] - 1) % p.image_every:
             return
+        now = time.monotonic()  # images are what costs: a person needs no more than ~10 Hz
+        if p.max_image_hz and now - self._last_image < 1.0 / p.max_image_hz:
+            return
+        self._last_image = now
         self.counts["images"] += 1
         self.rec.log(f"{IMAGE}/depth", rr.DepthImage(f.depth, meter=f.depth_scale))
         if f.color is not None:
