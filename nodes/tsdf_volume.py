@@ -23,6 +23,7 @@ import open3d.core as o3c
 from pydantic import Field
 
 from rvdslam.nodes import se3
+from rvdslam.runtime.messages import Mesh
 from rvdslam.runtime.node import Params
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy [px]
@@ -65,6 +66,17 @@ class MeshArrays:
     triangles: np.ndarray
     colors: np.ndarray | None = None
     normals: np.ndarray | None = None
+
+    def message(self, seq: int, stamp: float) -> Mesh:
+        """The `Mesh` message of this mesh."""
+        return Mesh(
+            seq=seq,
+            stamp=stamp,
+            vertices=self.vertices,
+            triangles=self.triangles,
+            colors=self.colors,
+            normals=self.normals,
+        )
 
 
 @dataclass

@@ -81,19 +81,7 @@ class Tsdf(Processor):
         if len(m.vertices) == 0:  # fewer fused frames than weight_threshold: nothing to show
             self.ctx.log.warning("%s: the model has no surface yet, no mesh", self.ctx.name)
             return []
-        out: list[tuple[str, Any]] = [
-            (
-                "mesh",
-                Mesh(
-                    seq=seq,
-                    stamp=stamp,
-                    vertices=m.vertices,
-                    triangles=m.triangles,
-                    colors=m.colors,
-                    normals=m.normals,
-                ),
-            )
-        ]
+        out: list[tuple[str, Any]] = [("mesh", m.message(seq, stamp))]
         if self.params.cloud:
             c = self.volume.extract_point_cloud()
             out.append(

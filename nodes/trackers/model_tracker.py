@@ -354,14 +354,7 @@ class ModelTracker(Tracker):
         self.meshes_emitted += 1
         self._since_mesh = 0
         seq, stamp = self._last
-        return Mesh(
-            seq=seq,
-            stamp=stamp,
-            vertices=m.vertices,
-            triangles=m.triangles,
-            colors=m.colors,
-            normals=m.normals,
-        )
+        return m.message(seq, stamp)
 
     def summary(self) -> dict[str, Any]:
         n = max(self.frames_seen, 1)
