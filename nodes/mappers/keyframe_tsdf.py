@@ -75,13 +75,7 @@ class KeyframeTsdf(Tsdf):
         t0 = time.perf_counter()
         self.volume.reset()
         for kf in self.keyframes.values():
-            self.volume.integrate(
-                kf.depth,
-                kf.color if self.params.color else None,
-                (kf.fx, kf.fy, kf.cx, kf.cy),
-                kf.pose,
-                kf.depth_scale,
-            )
+            self.fuse(kf)
             self._last = (kf.seq, kf.stamp)
         self.dirty = False
         self._since_mesh = max(self._since_mesh, 1)  # the volume changed: a final mesh is due

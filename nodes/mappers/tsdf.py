@@ -51,13 +51,7 @@ class Tsdf(Processor):
             self.frames_skipped += 1
             return None
         t0 = time.perf_counter()
-        self.volume.integrate(
-            msg.depth,
-            msg.color if self.params.color else None,
-            (msg.fx, msg.fy, msg.cx, msg.cy),
-            msg.pose,
-            msg.depth_scale,
-        )
+        self.fuse(msg)
         self.integrate_s += time.perf_counter() - t0
         self._since_mesh += 1
         self._last = (msg.seq, msg.stamp)
@@ -66,6 +60,16 @@ class Tsdf(Processor):
             p.mesh_every_s and time.monotonic() - self._last_mesh_time >= p.mesh_every_s
         )
         return self._emit() if due else None
+
+    def fuse(self, frame: PosedFrame) -> None:
+        """Integrate one posed frame at its pose (colour if the params ask for it)."""
+        self.volume.integrate(
+            frame.depth,
+            frame.color if self.params.color else None,
+            (frame.fx, frame.fy, frame.cx, frame.cy),
+            frame.pose,
+            frame.depth_scale,
+        )
 
     def finish(self) -> Emitted:
         """The final mesh, unless the last one already holds every integrated frame."""
