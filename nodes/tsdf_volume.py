@@ -282,12 +282,15 @@ class TsdfVolume:
         T = np.array(T_map_camera, dtype=np.float64)
         T[:3, 3] += 0.5 * self.voxel_size
         extrinsic = o3c.Tensor(se3.inv(T))
+        # Open3D reads its range map at (u/8, v/8) and may march forever past it when the image
+        # size is not a multiple of 8 (Open3D issue 6821): render padded, crop after
+        w8, h8 = -(-int(width) // 8) * 8, -(-int(height) // 8) * 8
         result = self.grid.ray_cast(
             blocks,
             self._K(*intrinsics),
             extrinsic,
-            int(width),
-            int(height),
+            w8,
+            h8,
             attributes,
             1.0,  # depth_scale: depth comes back in metres
             depth_min,
@@ -295,11 +298,12 @@ class TsdfVolume:
             self.weight_threshold,
             self.trunc,
         )
+        crop = (slice(0, int(height)), slice(0, int(width)))
         return Raycast(
-            depth=result["depth"].numpy()[..., 0],
-            color=np.clip(result["color"].numpy(), 0.0, 1.0) if color else None,
-            vertex=result["vertex"].numpy() if vertex else None,
-            normal=result["normal"].numpy() if normal else None,
+            depth=np.ascontiguousarray(result["depth"].numpy()[..., 0][crop]),
+            color=np.clip(result["color"].numpy()[crop], 0.0, 1.0) if color else None,
+            vertex=np.ascontiguousarray(result["vertex"].numpy()[crop]) if vertex else None,
+            normal=np.ascontiguousarray(result["normal"].numpy()[crop]) if normal else None,
         )
 
     # --- extraction -----------------------------------------------------------------------

@@ -133,6 +133,15 @@ def test_raycast_matches_the_rendered_depth(box_scene, box_volume: TsdfVolume) -
     assert ((last.depth > 0) & (truth > 0)).sum() / (truth > 0).sum() > 0.97
 
 
+def test_raycast_of_any_image_size_finishes_and_crops(box_scene, box_volume: TsdfVolume) -> None:
+    # Open3D can hang on sizes that are not multiples of 8; the volume pads and crops
+    _, poses, _ = box_scene
+    full = box_volume.raycast(poses[3], INTR, W, H, all_blocks=True).depth
+    odd = box_volume.raycast(poses[3], INTR, W - 5, H - 3, all_blocks=True).depth
+    assert odd.shape == (H - 3, W - 5)
+    np.testing.assert_allclose(odd, full[: H - 3, : W - 5], atol=1e-6)
+
+
 def test_empty_volume_gives_empty_results() -> None:
     vol = TsdfVolume(voxel_size=0.01)
     assert vol.active_blocks == 0
