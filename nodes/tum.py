@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -200,9 +201,13 @@ def format_index_line(stamp: float, filename: str) -> str:
     return f"{stamp:.6f} {filename}\n"
 
 
-def write_intrinsics(path: str | Path, fx: float, fy: float, cx: float, cy: float) -> None:
-    """`intrinsics.txt` as the thesis writes it."""
-    Path(path).write_text(f"# fx fy cx cy\n{fx!r} {fy!r} {cx!r} {cy!r}\n")
+def write_intrinsics(
+    path: str | Path, fx: float, fy: float, cx: float, cy: float, distortion: Any = None
+) -> None:
+    """`intrinsics.txt` as the thesis writes it, plus OpenCV distortion coefficients if any."""
+    values = [fx, fy, cx, cy, *([] if distortion is None else np.ravel(distortion).tolist())]
+    head = "# fx fy cx cy" + (" k1 k2 p1 p2 [k3 ...]" if len(values) > 4 else "")
+    Path(path).write_text(head + "\n" + " ".join(repr(float(v)) for v in values) + "\n")
 
 
 def write_scale(path: str | Path, scale: float) -> None:

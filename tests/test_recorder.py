@@ -105,3 +105,29 @@ def test_write_scenario_writes_recording_target_and_metadata(tmp_path) -> None:
     stamps, poses = tum.read_trajectory(out / "groundtruth.txt")
     assert len(stamps) == 3
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)
+
+
+def test_distortion_survives_a_recording(tmp_path) -> None:
+    from rvdslam.nodes.drivers.tum_reader import TumReader
+    from rvdslam.nodes.sinks.recorder import Recorder
+    from rvdslam.runtime.messages import RGBDFrame
+    from rvdslam.runtime.node import NodeContext
+
+    k = np.array([0.1, -0.05, 0.001, 0.002, 0.01])
+    rec = Recorder(path="rec", context=NodeContext(out_dir=tmp_path))
+    rec.process(
+        "frames",
+        RGBDFrame(
+            depth=np.full((8, 8), 1000, np.uint16),
+            color=np.zeros((8, 8, 3), np.uint8),
+            fx=5.0,
+            fy=5.0,
+            cx=4.0,
+            cy=4.0,
+            distortion=k,
+        ),
+    )
+    rec.finish()
+    rec.close()
+    frame = next(iter(TumReader(path=str(tmp_path / "rec")).generate()))["frames"]
+    np.testing.assert_allclose(frame.distortion, k)

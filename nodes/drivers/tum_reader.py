@@ -79,6 +79,7 @@ class TumReader(Source):
         depth = tum.read_index(self.root / "depth.txt")
         rgb = tum.read_index(self.root / "rgb.txt") if p.color else None
         self.depth_index, self.rgb_index = depth, rgb
+        self.distortion: np.ndarray | None = None
         self.K = self._intrinsics()
         self.depth_scale = self._scale()
 
@@ -149,7 +150,10 @@ class TumReader(Source):
                 f"{path}: missing, and no params {', '.join(missing)} to replace it "
                 "(set fx, fy, cx, cy)"
             )
-        K = tum.read_intrinsics(path)[:4]
+        values = tum.read_intrinsics(path)
+        if len(values) > 4:  # distortion coefficients after fx fy cx cy (OpenCV order)
+            self.distortion = values[4:]
+        K = values[:4]
         return np.array([g if g is not None else k for g, k in zip(given, K, strict=True)])
 
     def _scale(self) -> float:
@@ -219,6 +223,7 @@ class TumReader(Source):
             cx=float(cx),
             cy=float(cy),
             gt_pose=self.gt_poses[g].copy() if g >= 0 else None,
+            distortion=None if self.distortion is None else self.distortion.copy(),
         )
 
     def length(self) -> int:

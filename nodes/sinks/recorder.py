@@ -47,7 +47,7 @@ class Recorder(Sink):
         self.files["depth"] = open(self.root / "depth.txt", "w")  # noqa: SIM115 - closed in close()
         self.files["depth"].write(tum.index_header("depth"))
         self.intrinsics = (frame.fx, frame.fy, frame.cx, frame.cy)
-        tum.write_intrinsics(self.root / "intrinsics.txt", *self.intrinsics)
+        tum.write_intrinsics(self.root / "intrinsics.txt", *self.intrinsics, frame.distortion)
         tum.write_scale(self.root / "scale.txt", frame.depth_scale)
 
     def _index(self, kind: str) -> IO[str]:
