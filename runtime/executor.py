@@ -163,7 +163,7 @@ class Executor:
                 (self._alive if what == "@node" else self._done).add(node)
             elif what == "@node" and node in self._alive:
                 self._alive.discard(node)
-                if node not in self._done and node in self.remote and self._stopping_since is None:
+                if node not in self._done and node in self.remote:  # each one, even mid-stop
                     spec = self.graph.nodes.get(node)
                     where = f" on machine {spec.machine!r}" if spec and spec.machine else ""
                     self._fail(f"node {node!r}{where} vanished before it finished")
