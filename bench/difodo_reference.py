@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from rvdslam.nodes import se3, tum
@@ -44,22 +43,9 @@ def build_harness() -> Path:
 
 def load_frames(folder: Path) -> list[RGBDFrame]:
     """Every depth frame of a TUM folder, in memory."""
-    fx, fy, cx, cy = np.loadtxt(folder / "intrinsics.txt")
-    scale = float(np.loadtxt(folder / "scale.txt"))
-    rows = [ln.split() for ln in (folder / "depth.txt").read_text().splitlines() if ln[:1] != "#"]
-    return [
-        RGBDFrame(
-            seq=i,
-            stamp=float(t),
-            depth=cv2.imread(str(folder / name), cv2.IMREAD_UNCHANGED),
-            depth_scale=scale,
-            fx=fx,
-            fy=fy,
-            cx=cx,
-            cy=cy,
-        )
-        for i, (t, name) in enumerate(rows)
-    ]
+    from rvdslam.nodes.drivers.tum_reader import TumReader
+
+    return [e["frames"] for e in TumReader(path=str(folder), color=False).generate()]
 
 
 def run_ours(frames: list[RGBDFrame], args: argparse.Namespace) -> tuple[float, float, np.ndarray]:

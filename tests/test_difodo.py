@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import open3d as o3d
 import pytest
 
 from rvdslam.nodes import se3, tum
+from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.trackers.difodo import Difodo, pyramid_down, subsample_depth
 from rvdslam.runtime.messages import RGBDFrame
 from tests.conftest import REDKITCHEN
@@ -157,22 +157,7 @@ def _ate(est: np.ndarray, gt: np.ndarray) -> float:
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="redkitchen-50 not available")
 def test_redkitchen_ate() -> None:
-    fx, fy, cx, cy = np.loadtxt(DATA / "intrinsics.txt")
-    scale = float(np.loadtxt(DATA / "scale.txt"))
-    rows = [ln.split() for ln in (DATA / "depth.txt").read_text().splitlines() if ln[:1] != "#"]
-    frames = [
-        RGBDFrame(
-            seq=i,
-            stamp=float(t),
-            depth=cv2.imread(str(DATA / name), cv2.IMREAD_UNCHANGED),
-            depth_scale=scale,
-            fx=fx,
-            fy=fy,
-            cx=cx,
-            cy=cy,
-        )
-        for i, (t, name) in enumerate(rows)
-    ]
+    frames = [e["frames"] for e in TumReader(path=str(DATA), color=False).generate()]
     tracker, poses = _track(frames)  # defaults: 640x480, 4 levels
     assert tracker.frames_lost == 0
     gt_t, gt = tum.read_trajectory(DATA / "groundtruth.txt")
