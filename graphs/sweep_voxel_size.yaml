@@ -2,6 +2,7 @@
 # accuracy and completeness against the mock-up, memory. A full revolution per point (2700
 # frames), so the model can be complete: the longest of the shipped studies.
 #   rvdslam sweep graphs/sweep_voxel_size.yaml
+#   rvdslam sweep graphs/sweep_voxel_size.yaml --set tracker.type=ground_truth   # mapper alone
 name: voxel-size
 graph: default.yaml
 grid:
