@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rvdslam.nodes import se3, tum
+from rvdslam.nodes.lib import se3, tum
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.difodo import Difodo
-from rvdslam.runtime.messages import RGBDFrame
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "bench" / "difodo_reference"

@@ -6,7 +6,7 @@ processes hits all alike; the overhead ratio is the median over frames of time /
 
 - raw: `VoxelBlockGrid.compute_unique_block_coordinates` + `integrate` on tensors prepared
   before timing (the floor: no conversion at all);
-- volume: `rvdslam.nodes.tsdf_volume.TsdfVolume.integrate` from numpy arrays and a 4x4 pose;
+- volume: `rvdslam.nodes.lib.tsdf_volume.TsdfVolume.integrate` from numpy arrays and a 4x4 pose;
 - node: the `tsdf` mapper's `process` on `PosedFrame`s (meshing off).
 
 Then the meshing time of the final map. Frames: the rendered scenario (box-filtered, its
@@ -31,10 +31,10 @@ import open3d.core as o3c
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python bench/mapper.py`
 from bench.figures import REPO, figure  # noqa: E402
-from rvdslam.nodes import se3
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
 from rvdslam.nodes.mappers.tsdf import Tsdf
-from rvdslam.nodes.tsdf_volume import TsdfVolume
-from rvdslam.runtime.messages import PosedFrame, RGBDFrame
 
 REDKITCHEN = REPO.parent / "shared" / "data" / "redkitchen-50"
 

@@ -1,4 +1,4 @@
-"""Speed of rvdslam.nodes.metrics against evo on the same trajectory (ATE + RPE per frame).
+"""Speed of rvdslam.nodes.lib.metrics against evo on the same trajectory (ATE + RPE per frame).
 
 Prints one line per figure: `name value unit [ratio vs peer]`.
     .venv/bin/python bench/metrics.py [--poses 5000] [--repeat 3]
@@ -15,7 +15,7 @@ from evo.core import metrics as evo_metrics
 from evo.core import sync as evo_sync
 from evo.core.trajectory import PoseTrajectory3D
 
-from rvdslam.nodes import metrics, se3
+from rvdslam.nodes.lib import metrics, se3
 
 
 def trajectories(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from rvdslam.nodes import metrics
 from rvdslam.nodes.drivers.scenario import Scenario
 from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.lib import metrics
+from rvdslam.nodes.lib.messages import PosedFrame
 from rvdslam.nodes.mappers.keyframe_tsdf import KeyframeTsdf
 from rvdslam.nodes.mappers.tsdf import Tsdf
 from rvdslam.nodes.trackers.pose_graph import PoseGraph
-from rvdslam.runtime.messages import PosedFrame
 from rvdslam.runtime.registry import resolve
 
 

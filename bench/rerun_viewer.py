@@ -17,9 +17,9 @@ import numpy as np
 import open3d as o3d
 
 from bench.figures import REPO
-from rvdslam.nodes import tum
+from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
 from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
-from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame
 from rvdslam.runtime.node import NodeContext
 
 DATA = REPO.parent / "shared" / "data" / "redkitchen-50"

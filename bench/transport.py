@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from bench.figures import REPO, figure
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.bus import Inlet, Outlet, data_key, free_tcp_endpoint, open_session
-from rvdslam.runtime.messages import RGBDFrame
 
 MB = 2**20
 PUBLISHER = r"""
 import sys, time, numpy as np
 from rvdslam.runtime.bus import Outlet, open_session
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
 s = open_session([], [endpoint])
 out = Outlet(s, key)

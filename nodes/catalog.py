@@ -1,4 +1,10 @@
-"""The built-in nodes by short name (the `rvdslam.catalogs` entry point points here)."""
+"""The built-in nodes by short name (the `rvdslam.catalogs` entry point points here).
+
+Loading the catalog also registers the domain's message types, so the codec can decode them
+in a process that has not imported any node yet.
+"""
+
+import rvdslam.nodes.lib.messages  # noqa: F401  (registers the message types)
 
 NODES: dict[str, str] = {
     "evaluator": "rvdslam.nodes.sinks.evaluator:Evaluator",

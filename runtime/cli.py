@@ -1,4 +1,4 @@
-"""The `rvdslam` command line: run, check, nodes, ctl, status, and the domain tools.
+"""The `rvdslam` command line: run, check, nodes, ctl, status, and the commands plug-ins add.
 
 Exit codes: 0 done, 1 a node failed or vanished, 2 the graph or the command line is wrong
 (nothing ran), 130 interrupted (outputs flushed).
@@ -7,11 +7,11 @@ Exit codes: 0 done, 1 a node failed or vanished, 2 the graph or the command line
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import logging
 import os
 import sys
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import Any
 
@@ -23,13 +23,10 @@ EXIT_USAGE = 2
 console = Console(stderr=True, highlight=False, soft_wrap=True)
 log = logging.getLogger("rvdslam")
 
-# domain commands live with the nodes; the runtime only knows where to find them
-DOMAIN_COMMANDS = {
-    "scenario": "rvdslam.nodes.commands.scenario:main",
-    "record": "rvdslam.nodes.commands.record:main",
-    "eval": "rvdslam.nodes.commands.evaluate:main",
-    "view": "rvdslam.nodes.commands.view:main",
-}
+
+def plugin_commands() -> dict[str, EntryPoint]:
+    """Commands other packages add (`rvdslam.commands` entry points): name -> `main(argv)`."""
+    return {ep.name: ep for ep in entry_points(group="rvdslam.commands")}
 
 
 def _graph_args(p: argparse.ArgumentParser) -> None:
@@ -40,8 +37,7 @@ def _graph_args(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="NODE.KEY=VALUE",
-        help="override a param (tracker.ctf_levels=5) or a node's type "
-        "(tracker.type=kiss_icp); repeatable",
+        help="override a param (NODE.PARAM=VALUE) or a node's type (NODE.type=OTHER); repeatable",
     )
     p.add_argument(
         "--mode",
@@ -76,8 +72,8 @@ def _endpoint_args(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rvdslam",
-        description="Pose and shape of a tumbling target from RGB-D: run graphs of typed nodes "
-        "connected over Eclipse Zenoh.",
+        description="Run graphs of typed nodes connected over Eclipse Zenoh, in one process "
+        "or across machines.",
         epilog="Start with: rvdslam run graphs/default.yaml  |  rvdslam nodes  |  "
         "rvdslam COMMAND --help",
     )
@@ -148,13 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_sweep_arguments(p)
 
-    for name, help_text in (
-        ("scenario", "render the synthetic scenario to a recording"),
-        ("record", "run a graph and record its frames"),
-        ("eval", "evaluate trajectory / mesh files against ground truth"),
-        ("view", "open a finished run's viewer recording"),
-    ):
-        p = sub.add_parser(name, help=help_text, add_help=False)
+    for name, ep in sorted(plugin_commands().items()):
+        doc = (getattr(ep.load(), "__doc__", None) or "").strip()
+        first = doc.splitlines()[0].rstrip(".") if doc else ""
+        p = sub.add_parser(name, help=first[:1].lower() + first[1:] or None, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
     return parser
 
@@ -163,10 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("rvdslam").setLevel(logging.INFO)  # ours at INFO, libraries' at WARNING
-    if argv and argv[0] in DOMAIN_COMMANDS:  # they parse their own arguments (and --help)
-        module, _, func = DOMAIN_COMMANDS[argv[0]].partition(":")
+    commands = plugin_commands()
+    if argv and argv[0] in commands:  # they parse their own arguments (and --help)
         try:
-            return int(getattr(importlib.import_module(module), func)(argv[1:]) or 0)
+            return int(commands[argv[0]].load()(argv[1:]) or 0)
         except GraphError as exc:
             report_graph_error(exc)
             return EXIT_USAGE

@@ -117,6 +117,11 @@ def decode(payload: bytes | bytearray | memoryview) -> tuple[Message | None, dic
     if header.get("type") is None:
         return None, header
     cls = Message.registry.get(header["type"])
+    if cls is None:  # a type of a catalog nobody has imported yet in this process
+        from rvdslam.runtime.registry import catalog
+
+        catalog()
+        cls = Message.registry.get(header["type"])
     if cls is None:
         raise CodecError(f"unknown message type {header['type']!r}")
     base = start + hlen

@@ -85,7 +85,7 @@ class Node:
         return None
 
     def reset(self) -> None:
-        """Forget all state (a tracker re-initialises its pose, a mapper clears the map)."""
+        """Forget all state, as if the node had just been built."""
         self.setup()
 
     def close(self) -> None:
@@ -106,7 +106,7 @@ class Node:
 
 
 class Processor(Node):
-    """A node with inputs and outputs (filters, trackers, mappers)."""
+    """A node with inputs and outputs: it turns messages into messages."""
 
     kind = "processor"
 

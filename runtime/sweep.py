@@ -4,7 +4,7 @@ A sweep is a graph, fixed overrides (`set`) and a grid of `node.param: [values]`
 of the grid (one combination) runs as its own lossless run in a child process
 (`rvdslam run GRAPH --set ... --out OUT/points/<slug>/ --quiet --mode lossless`), so a crash
 of one point cannot take the sweep down; its status and exit code go into its row. The runtime
-knows no SLAM: a row is the point's grid values plus the figures of its `summary.json`.
+knows no domain: a row is the point's grid values plus the figures of its `summary.json`.
 
 Resuming: a point is *done*, and not run again, when its folder holds a `summary.json` with
 status `completed` (or `failed`: a node failure is a result; `redo_failed` runs those again)
@@ -24,8 +24,8 @@ Sweep file (YAML, `graphs/sweep_*.yaml`)::
     name: difodo-levels
     graph: default.yaml              # relative to the sweep file
     set: [camera.frames=120]         # fixed overrides, like --set
-    grid: {tracker.ctf_levels: [3, 4, 5]}
-    metrics: [eval.ate_rmse_m, tracker.rate_hz]
+    grid: {filter.size: [3, 4, 5]}
+    metrics: [eval.ate_rmse_m, filter.rate_hz]
     timeout_s: 600                   # optional, per point
 
 Metric columns are `node.key`: the node's entry in the summary's top-level `metrics`, its
@@ -109,7 +109,7 @@ def split_values(text: str) -> list[str]:
 
 
 def parse_grid_arg(item: str) -> tuple[str, list[Any]]:
-    """`--grid tracker.ctf_levels=3,4,5` -> ('tracker.ctf_levels', [3, 4, 5])."""
+    """`--grid filter.size=3,4,5` -> ('filter.size', [3, 4, 5])."""
     key, eq, raw = item.partition("=")
     if not eq or "." not in key or not raw.strip():
         raise SweepError("--grid", None, f"{item!r}: expected NODE.PARAM=A,B,C")

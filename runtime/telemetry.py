@@ -1,7 +1,7 @@
 """Telemetry: each node's status published about once a second, and the live status table.
 
 Statuses travel as JSON on `rvdslam/<graph>/<node>/@status` over the control session.
-`rvdslam status` subscribes to them and shows the table the thesis's main window showed:
+`rvdslam status` subscribes to them and shows a table of them:
 state, messages in and out, rate, queue depth, drops, latency since capture, last error.
 """
 

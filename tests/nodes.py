@@ -9,7 +9,8 @@ from collections.abc import Iterator
 import numpy as np
 from pydantic import Field
 
-from rvdslam.runtime.messages import Pose, RGBDFrame, Status
+from rvdslam.nodes.lib.messages import Pose, RGBDFrame
+from rvdslam.runtime.messages import Status
 from rvdslam.runtime.node import Emitted, Params, Processor, Sink, Source
 
 

@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from rvdslam.nodes.lib.messages import Mesh, PointCloud, Pose, PosedFrame, RGBDFrame
 from rvdslam.runtime import codec
-from rvdslam.runtime.messages import Mesh, Message, PointCloud, Pose, PosedFrame, RGBDFrame, Status
+from rvdslam.runtime.messages import Message, Status
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 dims = st.integers(1, 24)

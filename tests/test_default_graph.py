@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from rvdslam.nodes import tum
+from rvdslam.nodes.lib import tum
 from rvdslam.runtime.graph import load_graph
 from tests.conftest import REPO, read_summary, rvdslam
 

@@ -6,10 +6,10 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from rvdslam.nodes import se3, tum
 from rvdslam.nodes.drivers.tum_reader import TumReader
+from rvdslam.nodes.lib import se3, tum
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.difodo import Difodo, pyramid_down, subsample_depth
-from rvdslam.runtime.messages import RGBDFrame
 from tests.conftest import REDKITCHEN
 
 DATA = REDKITCHEN

@@ -14,9 +14,9 @@ from evo.core import sync as evo_sync
 from evo.core.trajectory import PoseTrajectory3D
 from scipy.spatial.transform import Rotation
 
-from rvdslam.nodes import evaluate, metrics, se3, tum
+from rvdslam.nodes.lib import evaluate, metrics, se3, tum
+from rvdslam.nodes.lib.messages import Mesh, Pose
 from rvdslam.nodes.sinks.evaluator import Evaluator
-from rvdslam.runtime.messages import Mesh, Pose
 from rvdslam.runtime.node import NodeContext
 from rvdslam.runtime.registry import resolve
 from tests.conftest import REDKITCHEN

@@ -10,7 +10,7 @@ from pydantic import ValidationError
 from rvdslam.nodes.filters.box_filter import BoxFilter
 from rvdslam.nodes.filters.depth_range import DepthRange
 from rvdslam.nodes.filters.undistort import Undistort
-from rvdslam.runtime.messages import PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.messages import PosedFrame, RGBDFrame
 
 W, H = 512, 424
 FX, FY, CX, CY = 366.2, 366.2, 259.7, 202.2  # the thesis's Kinect v2 (table 6-5)

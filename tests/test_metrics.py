@@ -1,4 +1,4 @@
-"""rvdslam.nodes.metrics against the evo package (to 1e-6) and against meshes of known geometry."""
+"""rvdslam.nodes.lib.metrics against the evo package (to 1e-6) and against meshes of known geometry."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from evo.core import sync as evo_sync
 from evo.core.trajectory import PoseTrajectory3D
 from scipy.spatial.transform import Rotation
 
-from rvdslam.nodes import metrics, se3, tum
+from rvdslam.nodes.lib import metrics, se3, tum
 from tests.conftest import REDKITCHEN
 
 GT = REDKITCHEN / "groundtruth.txt"

@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvdslam.nodes import metrics, se3
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.lib import metrics, se3
+from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.model_tracker import ModelTracker
-from rvdslam.runtime.messages import Mesh, Pose, PosedFrame, RGBDFrame
 
 from .conftest import REDKITCHEN, REPO
 

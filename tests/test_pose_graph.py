@@ -17,12 +17,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rvdslam.nodes import metrics, se3
 from rvdslam.nodes.drivers.scenario import Scenario
 from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.lib import metrics, se3
+from rvdslam.nodes.lib.messages import Pose, PosedFrame
 from rvdslam.nodes.mappers.keyframe_tsdf import KeyframeTsdf
 from rvdslam.nodes.trackers.pose_graph import KeyFrame, PoseGraph, keyframe_cloud
-from rvdslam.runtime.messages import Pose, PosedFrame
 
 SPIN_DPS = 24.0
 FRAMES = 225  # one revolution at 15 Hz

@@ -9,11 +9,11 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from rvdslam.nodes import tum
 from rvdslam.nodes.drivers.scenario import Scenario, write_scenario
 from rvdslam.nodes.drivers.tum_reader import TumReader
+from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.sinks.recorder import Recorder
-from rvdslam.runtime.messages import RGBDFrame
 from rvdslam.runtime.node import NodeContext
 from rvdslam.runtime.registry import resolve
 
@@ -109,8 +109,8 @@ def test_write_scenario_writes_recording_target_and_metadata(tmp_path) -> None:
 
 def test_distortion_survives_a_recording(tmp_path) -> None:
     from rvdslam.nodes.drivers.tum_reader import TumReader
+    from rvdslam.nodes.lib.messages import RGBDFrame
     from rvdslam.nodes.sinks.recorder import Recorder
-    from rvdslam.runtime.messages import RGBDFrame
     from rvdslam.runtime.node import NodeContext
 
     k = np.array([0.1, -0.05, 0.001, 0.002, 0.01])

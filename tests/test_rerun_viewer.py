@@ -13,9 +13,10 @@ import pytest
 import rerun as rr
 from pydantic import ValidationError
 
-from rvdslam.nodes import tum
+from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
 from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
-from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame, Status
+from rvdslam.runtime.messages import Status
 from rvdslam.runtime.node import NodeContext
 from rvdslam.runtime.registry import resolve
 from tests.conftest import REDKITCHEN

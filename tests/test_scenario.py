@@ -7,9 +7,9 @@ import open3d as o3d
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rvdslam.nodes import camera, se3
 from rvdslam.nodes.drivers.scenario import Scenario
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib import camera, se3
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.registry import resolve
 
 

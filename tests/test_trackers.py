@@ -19,12 +19,12 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from rvdslam.nodes import metrics, se3, tum
+from rvdslam.nodes.lib import metrics, se3, tum
+from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.base import Tracker
 from rvdslam.nodes.trackers.ground_truth import GroundTruth
 from rvdslam.nodes.trackers.kiss_icp import KissIcp
 from rvdslam.nodes.trackers.rgbd_odometry import RgbdOdometry
-from rvdslam.runtime.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.runtime.node import NodeContext
 
 from .conftest import REDKITCHEN, REPO

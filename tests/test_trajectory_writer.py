@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from rvdslam.nodes import se3, tum
+from rvdslam.nodes.lib import se3, tum
+from rvdslam.nodes.lib.messages import Pose
 from rvdslam.nodes.sinks.trajectory_writer import TrajectoryWriter
-from rvdslam.runtime.messages import Pose
 from rvdslam.runtime.node import NodeContext
 
 

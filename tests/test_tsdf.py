@@ -19,10 +19,10 @@ import open3d as o3d
 import open3d.core as o3c
 import pytest
 
-from rvdslam.nodes import metrics, se3
+from rvdslam.nodes.lib import metrics, se3
+from rvdslam.nodes.lib.messages import Mesh, PointCloud, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
 from rvdslam.nodes.mappers.tsdf import Tsdf
-from rvdslam.nodes.tsdf_volume import TsdfVolume
-from rvdslam.runtime.messages import Mesh, PointCloud, PosedFrame, RGBDFrame
 
 W, H = 512, 424
 FX, FY, CX, CY = 366.2, 366.2, 259.7, 202.2
@@ -318,7 +318,7 @@ def test_scenario_mesh_lies_on_the_target_and_the_box_filter_cuts_the_lab() -> N
 
 def test_volume_defaults_are_the_node_params() -> None:
     """TsdfVolume() and TsdfVolume.from_params(VolumeParams()) are the same volume."""
-    from rvdslam.nodes.tsdf_volume import VolumeParams
+    from rvdslam.nodes.lib.tsdf_volume import VolumeParams
 
     a, b = TsdfVolume(), TsdfVolume.from_params(VolumeParams())
     for name in ("voxel_size", "block_resolution", "block_count", "trunc", "depth_max"):

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rvdslam.nodes import tum
 from rvdslam.nodes.drivers.tum_reader import BadFrameError, RecordingError, TumReader
+from rvdslam.nodes.lib import tum
 from rvdslam.runtime.registry import resolve
 from tests.conftest import REDKITCHEN
 
@@ -233,7 +233,7 @@ def test_selection_that_selects_nothing(tmp_path) -> None:
 def test_shipped_recording_reads_back_with_consistent_ground_truth() -> None:
     import open3d as o3d
 
-    from rvdslam.nodes import camera
+    from rvdslam.nodes.lib import camera
 
     root = Path(__file__).resolve().parents[1] / "recordings" / "scenario-arc"
     r, frames = _read(path=str(root))

@@ -10,9 +10,9 @@ import open3d as o3d
 import pytest
 from pydantic import ValidationError
 
+from rvdslam.nodes.lib.messages import Mesh, PointCloud
 from rvdslam.nodes.sinks.mesh_writer import MeshWriter
 from rvdslam.nodes.sinks.pointcloud_writer import PointCloudWriter
-from rvdslam.runtime.messages import Mesh, PointCloud
 from rvdslam.runtime.node import NodeContext
 
 

@@ -1,6 +1,6 @@
 """`rvdslam eval`: trajectory and mesh metrics of files against ground truth.
 
-The same figures as the `evaluator` node computes live (see `rvdslam.nodes.evaluate`); prints
+The same figures as the `evaluator` node computes live (see `rvdslam.nodes.lib.evaluate`); prints
 a table, optionally writes the full report as JSON. Exit 0 done, 2 a file is missing or bad.
 """
 
@@ -11,8 +11,8 @@ import json
 import sys
 from pathlib import Path
 
-from rvdslam.nodes.evaluate import evaluate_files, format_report
-from rvdslam.nodes.tum import TumFormatError
+from rvdslam.nodes.lib.evaluate import evaluate_files, format_report
+from rvdslam.nodes.lib.tum import TumFormatError
 
 EXIT_USAGE = 2
 
@@ -80,6 +80,7 @@ def _fail(message: str) -> int:
 
 
 def main(argv: list[str]) -> int:
+    """Evaluate trajectory and mesh files against ground truth."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not (args.gt and args.est) and not (args.mesh and args.gt_mesh):

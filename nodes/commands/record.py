@@ -8,13 +8,14 @@ from pathlib import Path
 
 import yaml
 
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.cli import main as rvdslam_main
 from rvdslam.runtime.graph import load_graph
-from rvdslam.runtime.messages import RGBDFrame
 from rvdslam.runtime.node import Source
 
 
 def main(argv: list[str]) -> int:
+    """Run a graph and record its frames."""
     ap = argparse.ArgumentParser(
         prog="rvdslam record",
         description="Run GRAPH and record the frames of one of its outputs in the TUM layout "

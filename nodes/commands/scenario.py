@@ -14,6 +14,7 @@ from rvdslam.nodes.drivers.scenario import Scenario, write_scenario
 
 
 def main(argv: list[str]) -> int:
+    """Render the synthetic scenario to a recording."""
     fields = Scenario.Params.model_fields
     ap = argparse.ArgumentParser(
         prog="rvdslam scenario",

@@ -118,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
+    """Open a finished run's viewer recording."""
     args = build_parser().parse_args(argv)
     files, why = find_recordings(args.target)
     if not files:

@@ -25,10 +25,10 @@ import open3d as o3d
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
-from rvdslam.nodes import se3
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.scene.render import Renderer
 from rvdslam.nodes.scene.satellite import lab_background, satellite_mesh
-from rvdslam.runtime.messages import RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Source
 
 

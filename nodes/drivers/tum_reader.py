@@ -23,9 +23,9 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes import tum
-from rvdslam.nodes.tum import BadFrameError, RecordingError
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.nodes.lib.tum import BadFrameError, RecordingError
 from rvdslam.runtime.node import Emitted, Params, Source
 
 __all__ = ["BadFrameError", "RecordingError", "TumReader"]

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Processor
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from rvdslam.nodes.filters.base import FilterParams, ImageFilter, depth_limits
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib.messages import RGBDFrame
 
 
 class BoxFilterParams(FilterParams):

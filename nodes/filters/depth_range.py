@@ -9,7 +9,7 @@ from pydantic import Field
 
 from rvdslam.nodes.filters.base import FilterParams, ImageFilter, depth_limits
 from rvdslam.nodes.filters.box_filter import blank_outside
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib.messages import RGBDFrame
 
 
 class DepthRangeParams(FilterParams):

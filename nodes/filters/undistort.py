@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import Field
 
 from rvdslam.nodes.filters.base import FilterParams, ImageFilter
-from rvdslam.runtime.messages import RGBDFrame
+from rvdslam.nodes.lib.messages import RGBDFrame
 
 
 class UndistortParams(FilterParams):

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
+from rvdslam.nodes.lib.messages import Mesh, PointCloud, Pose, PosedFrame
 from rvdslam.nodes.mappers.tsdf import Tsdf, TsdfParams
-from rvdslam.runtime.messages import Mesh, PointCloud, Pose, PosedFrame
 from rvdslam.runtime.node import Emitted
 
 

@@ -1,7 +1,7 @@
 """TSDF mapper: fuses posed frames into a voxel-block TSDF and emits its mesh (thesis 2-10/2-11).
 
 The thesis used fastfusion (8^3 voxel bricks, weighted running average, marching cubes); this
-is the same scheme on Open3D's VoxelBlockGrid through `rvdslam.nodes.tsdf_volume`, the module
+is the same scheme on Open3D's VoxelBlockGrid through `rvdslam.nodes.lib.tsdf_volume`, the module
 the frame-to-model tracker shares.
 """
 
@@ -12,8 +12,8 @@ from typing import Any
 
 from pydantic import Field
 
-from rvdslam.nodes.tsdf_volume import TsdfVolume, VolumeParams
-from rvdslam.runtime.messages import Mesh, PointCloud, PosedFrame
+from rvdslam.nodes.lib.messages import Mesh, PointCloud, PosedFrame
+from rvdslam.nodes.lib.tsdf_volume import TsdfVolume, VolumeParams
 from rvdslam.runtime.node import Emitted, Processor
 
 

@@ -21,7 +21,7 @@ vectorised numpy and one compiled (numba) pass for the sensor model:
   depth between foreground and background at depth edges.
 
 Rays are built here as ``((u - cx) / fx, (v - cy) / fy, 1)`` for integer pixel indices, the
-convention of `rvdslam.nodes.camera.backproject`, so `t_hit` is the z depth directly (the
+convention of `rvdslam.nodes.lib.camera.backproject`, so `t_hit` is the z depth directly (the
 half-pixel shift of `create_rays_pinhole` does not arise). Random numbers come from banks
 drawn once from the seed and read at a per-frame offset drawn from ``(seed, frame index)``:
 any frame renders the same whatever the order, and cheaply.

@@ -9,8 +9,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes import evaluate, metrics
-from rvdslam.runtime.messages import Mesh, Pose
+from rvdslam.nodes.lib import evaluate, metrics
+from rvdslam.nodes.lib.messages import Mesh, Pose
 from rvdslam.runtime.node import Emitted, Params, Sink
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import open3d as o3d
 from pydantic import Field
 
+from rvdslam.nodes.lib.messages import Mesh
 from rvdslam.nodes.sinks.latest_file import LatestFileParams, LatestFileWriter
-from rvdslam.runtime.messages import Mesh
 
 OPEN3D_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".gltf", ".glb")
 MESHIO_SUFFIXES = {".vtk": "vtk", ".vtu": "vtu"}

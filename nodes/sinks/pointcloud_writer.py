@@ -9,9 +9,9 @@ import numpy as np
 import open3d as o3d
 from pydantic import Field
 
+from rvdslam.nodes.lib.messages import PointCloud
 from rvdslam.nodes.sinks.latest_file import LatestFileParams, LatestFileWriter
 from rvdslam.nodes.sinks.mesh_writer import writable
-from rvdslam.runtime.messages import PointCloud
 
 
 class PointCloudWriterParams(LatestFileParams):

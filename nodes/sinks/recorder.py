@@ -15,8 +15,9 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes import tum
-from rvdslam.runtime.messages import Message, RGBDFrame
+from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.runtime.messages import Message
 from rvdslam.runtime.node import Emitted, Params, Sink
 
 

@@ -14,7 +14,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from rvdslam.runtime.messages import Mesh, Pose, RGBDFrame, Status
+from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
+from rvdslam.runtime.messages import Status
 from rvdslam.runtime.node import Emitted, Params, Sink
 
 # Entity paths: the 3D scene lives under `world` (the map frame, optical: x right, y down,

@@ -6,8 +6,8 @@ from typing import IO, Any
 
 from pydantic import Field
 
-from rvdslam.nodes import tum
-from rvdslam.runtime.messages import Pose
+from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.messages import Pose
 from rvdslam.runtime.node import Params, Sink
 
 _HEADER = "# timestamp tx ty tz qx qy qz qw\n"

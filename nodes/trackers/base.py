@@ -18,8 +18,8 @@ from typing import NamedTuple
 import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes import se3
-from rvdslam.runtime.messages import Pose, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Processor
 
 

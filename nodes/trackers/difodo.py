@@ -28,8 +28,8 @@ import numba
 import numpy as np
 from pydantic import Field
 
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
-from rvdslam.runtime.messages import RGBDFrame
 
 NOMINAL_FPS = 30.0  # frame rate the paper's noise constants were tuned at [Hz]
 MAX_DEPTH_DIFF = 0.1  # neighbours further than this in depth are not averaged [m]

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes import se3
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.base import Motion, Tracker
-from rvdslam.runtime.messages import RGBDFrame
 from rvdslam.runtime.node import Params
 
 

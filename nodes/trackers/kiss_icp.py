@@ -8,9 +8,9 @@ from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
 from pydantic import Field
 from scipy.spatial import cKDTree
 
-from rvdslam.nodes import camera, se3
+from rvdslam.nodes.lib import camera, se3
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
-from rvdslam.runtime.messages import RGBDFrame
 
 
 class KissIcpParams(TrackerParams):

@@ -18,7 +18,7 @@ Only the bounding box of the frame's valid depth is raycast, aligned and fused (
 box-filtered frame is mostly empty), in sizes that are multiples of 8, which Open3D's ray
 caster needs. No photometric term yet: depth only.
 
-The TSDF work (integration, raycasting, meshing) is `rvdslam.nodes.tsdf_volume.TsdfVolume`, the
+The TSDF work (integration, raycasting, meshing) is `rvdslam.nodes.lib.tsdf_volume.TsdfVolume`, the
 same code as the `tsdf` mapper node, so this one node serves as tracker and mapper.
 """
 
@@ -35,10 +35,10 @@ import open3d as o3d
 import open3d.core as o3c
 from pydantic import Field
 
+from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.tsdf_volume import Intrinsics, Raycast, TsdfVolume, VolumeParams
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
 from rvdslam.nodes.trackers.difodo import Difodo
-from rvdslam.nodes.tsdf_volume import Intrinsics, Raycast, TsdfVolume, VolumeParams
-from rvdslam.runtime.messages import Mesh, Pose, PosedFrame, RGBDFrame
 from rvdslam.runtime.node import Emitted
 
 _odometry = o3d.t.pipelines.odometry

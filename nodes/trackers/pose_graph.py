@@ -46,8 +46,8 @@ import numpy as np
 import open3d as o3d
 from pydantic import Field
 
-from rvdslam.nodes import se3
-from rvdslam.runtime.messages import Pose, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Processor
 
 _reg = o3d.pipelines.registration

@@ -9,9 +9,9 @@ import numpy as np
 import open3d as o3d
 from pydantic import Field
 
-from rvdslam.nodes import se3
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
-from rvdslam.runtime.messages import RGBDFrame
 
 _odometry = o3d.t.pipelines.odometry
 

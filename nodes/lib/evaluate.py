@@ -6,7 +6,7 @@ offline evaluation of its files give the same figures. Every report has:
 
 - `headline`: flat figures for sweeps and tables (`ate_rmse_m`, `rpe_frame_trans_rmse_m`,
   `drift_rot_deg`, `accuracy_median_m`, `completeness`, ...), None when not computable;
-- `trajectory` / `reconstruction`: the full results (see `rvdslam.nodes.metrics`);
+- `trajectory` / `reconstruction`: the full results (see `rvdslam.nodes.lib.metrics`);
 - `notes`: why something is missing (no ground truth, no mesh, too few poses).
 """
 
@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from rvdslam.nodes import metrics, tum
+from rvdslam.nodes.lib import metrics, tum
 
 HEADLINE_KEYS = (
     "ate_rmse_m",

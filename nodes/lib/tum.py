@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from rvdslam.nodes import se3
+from rvdslam.nodes.lib import se3
 
 
 class TumFormatError(ValueError):

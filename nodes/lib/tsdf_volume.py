@@ -22,8 +22,8 @@ import open3d as o3d
 import open3d.core as o3c
 from pydantic import Field
 
-from rvdslam.nodes import se3
-from rvdslam.runtime.messages import Mesh
+from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.messages import Mesh
 from rvdslam.runtime.node import Params
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy [px]
