@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 import open3d as o3d
 import pytest
+from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
 
-from rvdslam.nodes.lib import metrics, se3, tum
+from rvdslam.nodes.lib import camera, metrics, se3, tum
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.base import Tracker
 from rvdslam.nodes.trackers.ground_truth import GroundTruth
@@ -340,3 +341,21 @@ def test_synthetic_motion_recovered(scene, name: str, motion: str) -> None:
     axis = int(np.argmax(np.abs(truth)))
     assert np.sign(moved[axis]) == np.sign(truth[axis])
     assert abs(moved[axis] - truth[axis]) < tol_axis * abs(truth[axis])
+
+
+def test_kiss_icp_is_upstream_register_frame(kitchen: list[RGBDFrame]) -> None:
+    """`KissIcp` splits upstream `KissICP.register_frame` in two (the map takes only accepted
+    poses) through its internals: while every frame is accepted, the poses must be upstream's,
+    so an upgrade of kiss-icp that changes the pipeline fails here, not silently."""
+    frames = kitchen[:20:2]
+    ours = KissIcp(max_num_threads=1)
+    poses = run(ours, frames)
+    assert all(p.tracking_ok for p in poses)
+    upstream = KissIcpPipeline(ours.config)
+    p = ours.params
+    for frame, pose in zip(frames, poses, strict=True):
+        points = camera.backproject(
+            frame.depth_m(), frame.fx, frame.fy, frame.cx, frame.cy, p.stride
+        )
+        upstream.register_frame(points, np.zeros(len(points)))
+        np.testing.assert_allclose(pose.T, upstream.last_pose, atol=1e-9)

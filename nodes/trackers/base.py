@@ -6,14 +6,16 @@ rejects implausible jumps, and emits a `Pose` plus the `PosedFrame` the mapper c
 
 "Previous frame" is the last frame whose motion was accepted: a lost frame is given the pose
 of the frame before it, so a tracker that skips it measures the next motion from the last
-tracked frame. A tracker that keeps a reference (a key frame, a local map) learns in
-`after_pose` whether the base accepted its estimate, and commits its state only then.
+tracked frame. A tracker that keeps a reference (a key frame, a local map) returns the
+state it would commit in `Motion.pending`; `after_pose` gets that Motion back with whether
+the base accepted the estimate, and commits the state only then (no state hides in private
+attributes between the two calls).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from pydantic import Field
@@ -29,6 +31,8 @@ class Motion(NamedTuple):
     T_prev_curr: np.ndarray | None  # None: tracking lost for this frame
     quality: float = float("nan")  # tracker-specific, documented by each tracker
     covariance: np.ndarray | None = None  # 6x6, order x y z rx ry rz
+    pending: Any = None  # the tracker's state to commit in `after_pose` if the base accepts
+    information: np.ndarray | None = None  # 6x6 information of the estimate, x y z rx ry rz
 
 
 class TrackerParams(Params):
@@ -64,7 +68,7 @@ class Tracker(Processor):
             self.T_map_camera = self.T_map_camera @ motion.T_prev_curr
         else:
             self.frames_lost += 1
-        self.after_pose(msg, ok)
+        self.after_pose(msg, ok, motion)
         T = self.T_map_camera.copy()
         pose = Pose(
             seq=msg.seq,
@@ -79,9 +83,10 @@ class Tracker(Processor):
         posed = PosedFrame(**fields, pose=T, tracking_ok=ok, quality=float(motion.quality))
         return {"poses": pose, "frames": posed}
 
-    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
+    def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Called after each frame with `self.T_map_camera` now its pose; `ok` False if lost.
 
+        `motion` is what `estimate` returned for this frame (its `pending` state included).
         Trackers with a reference frame or local map update it here, so an estimate the
         base rejected (an implausible jump) never becomes the reference.
         """

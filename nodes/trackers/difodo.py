@@ -504,7 +504,7 @@ class Difodo(Tracker):
         self._xi_new = np.concatenate([R.T @ xi[:3], R.T @ xi[3:]])
         return Motion(T, quality=quality, covariance=cov)
 
-    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
+    def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Commit this frame as the reference if the base accepted its motion.
 
         A lost frame leaves the last tracked frame as the reference (the next motion is

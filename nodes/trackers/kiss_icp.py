@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from kiss_icp.config import KISSConfig
 from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
@@ -41,6 +43,14 @@ class KissIcpParams(TrackerParams):
     )
 
 
+class _Registered(NamedTuple):
+    """A frame's registration, committed to the pipeline only if the base accepts it."""
+
+    downsampled: np.ndarray  # the frame's map points (pipeline frame after `pose`)
+    pose: np.ndarray  # the frame's pose in the pipeline's frame
+    deviation: np.ndarray  # the prediction's error, for the adaptive threshold
+
+
 class KissIcp(Tracker):
     """KISS-ICP point-to-map registration of each depth frame (geometry only).
 
@@ -73,13 +83,9 @@ class KissIcp(Tracker):
         self.T_map_kiss = np.eye(4)  # the pipeline's world frame in the map frame
         self.consecutive_lost = 0
         self.restarts = 0
-        self._downsampled: np.ndarray | None = None  # this frame's map points, if usable
-        self._pose: np.ndarray | None = None  # this frame's pose in the pipeline's frame
-        self._deviation = np.eye(4)
 
     def estimate(self, frame: RGBDFrame) -> Motion:
         kiss, p = self.pipeline, self.params
-        self._downsampled = self._pose = None
         points = camera.backproject(
             frame.depth_m(), frame.fx, frame.fy, frame.cx, frame.cy, p.stride
         )
@@ -89,11 +95,10 @@ class KissIcp(Tracker):
         source, downsampled = kiss.voxelize(points)
         if len(source) < p.min_points:
             return Motion(None, quality=0.0)
-        self._downsampled = downsampled
         if kiss.local_map.empty():  # the first usable frame starts the map where we are
             self.T_map_kiss = self.T_map_camera.copy()
-            self._pose, self._deviation = np.eye(4), np.eye(4)
-            return Motion(np.eye(4), quality=1.0)
+            pending = _Registered(downsampled, np.eye(4), np.eye(4))
+            return Motion(np.eye(4), quality=1.0, pending=pending)
         # KissICP.register_frame, split so that the map only takes accepted poses.
         sigma = kiss.adaptive_threshold.get_threshold()
         guess = kiss.last_pose @ kiss.last_delta
@@ -104,27 +109,28 @@ class KissIcp(Tracker):
             max_correspondance_distance=3 * sigma,
             kernel=sigma,
         )
-        self._pose, self._deviation = pose, se3.inv(guess) @ pose
         quality = self._inlier_fraction(camera.transform(pose, source), 3 * sigma)
         # A general inverse: rounding in the composed pose must not grow from frame to frame.
         T_prev_curr = np.linalg.inv(self.T_map_camera) @ self.T_map_kiss @ pose
-        return Motion(T_prev_curr, quality=quality)
+        pending = _Registered(downsampled, pose, se3.inv(guess) @ pose)
+        return Motion(T_prev_curr, quality=quality, pending=pending)
 
-    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
-        kiss = self.pipeline
-        if ok and self._pose is not None:
+    def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
+        """The rest of `KissICP.register_frame` for an accepted frame; restarts when lost."""
+        kiss, reg = self.pipeline, motion.pending
+        if ok and reg is not None:
             self.consecutive_lost = 0
             if not kiss.local_map.empty():
-                kiss.adaptive_threshold.update_model_deviation(self._deviation)
-                kiss.last_delta = se3.inv(kiss.last_pose) @ self._pose
-            kiss.local_map.update(self._downsampled, self._pose)
-            kiss.last_pose = self._pose
+                kiss.adaptive_threshold.update_model_deviation(reg.deviation)
+                kiss.last_delta = se3.inv(kiss.last_pose) @ reg.pose
+            kiss.local_map.update(reg.downsampled, reg.pose)
+            kiss.last_pose = reg.pose
             return
         self.consecutive_lost += 1
-        if self.consecutive_lost >= self.params.reanchor_after and self._downsampled is not None:
+        if self.consecutive_lost >= self.params.reanchor_after and reg is not None:
             # Lost for good (the map no longer fits): restart the map from this frame.
             self.pipeline = KissIcpPipeline(self.config)
-            self.pipeline.local_map.update(self._downsampled, np.eye(4))
+            self.pipeline.local_map.update(reg.downsampled, np.eye(4))
             self.T_map_kiss = self.T_map_camera.copy()
             self.consecutive_lost = 0
             self.restarts += 1

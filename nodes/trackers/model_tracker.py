@@ -198,21 +198,18 @@ class ModelTracker(Tracker):
         self.frames_fused = 0
         self._since_mesh = 0
         self._last = (0, 0.0)  # seq and stamp of the last fused frame
-        self._motion = np.eye(4)
-        self._window: _Window | None = None  # this frame's working window
         self.timing = {"raycast": 0.0, "align": 0.0, "integrate": 0.0}
 
     # --- tracking ---------------------------------------------------------------------------
     def estimate(self, frame: RGBDFrame) -> Motion:
-        """Motion since the last tracked frame, from aligning to the model at the prediction."""
+        """Motion since the last tracked frame, from aligning to the model at the prediction;
+        `pending` is the frame's working window, fused in `after_pose` if accepted."""
         p = self.params
-        self._window = None
         if np.count_nonzero(frame.depth) < max(p.min_valid_fraction * frame.depth.size, 1):
             return Motion(None, quality=0.0)
-        self._window = window = self._roi(frame)
+        window = self._roi(frame)
         if self.volume.frames_integrated == 0:  # first frame: it starts the model
-            self._motion = np.eye(4)
-            return Motion(self._motion, quality=1.0)
+            return Motion(np.eye(4), quality=1.0, pending=window)
         velocity = self.velocity if p.prediction == "constant_velocity" else np.eye(4)
         T_pred = self.T_map_camera @ velocity
         t0 = time.perf_counter()
@@ -227,12 +224,13 @@ class ModelTracker(Tracker):
             return Motion(None, quality=0.0)
         depth = window.crop(frame.depth)
         icp = p.method == "icp"
-        result = self._icp(depth, frame, view) if icp else self._difodo(depth, frame, view)
+        align = self._icp if icp else self._difodo
+        result = align(depth, frame, view, window)
         self.timing["align"] += time.perf_counter() - t1
         if result.T_prev_curr is None:
             return result
-        self._motion = velocity @ result.T_prev_curr  # T_last_curr = T_last_pred @ T_pred_curr
-        return result._replace(T_prev_curr=self._motion)
+        # T_last_curr = T_last_pred @ T_pred_curr
+        return result._replace(T_prev_curr=velocity @ result.T_prev_curr, pending=window)
 
     def _roi(self, frame: RGBDFrame) -> _Window:
         """The bounding box of the frame's valid depth, widened by `roi_margin_px` and to a
@@ -257,7 +255,7 @@ class ModelTracker(Tracker):
         intrinsics = (frame.fx, frame.fy, frame.cx - u0, frame.cy - v0)
         return _Window(v0, v1, u0, u1, intrinsics, int(np.count_nonzero(valid)))
 
-    def _icp(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast) -> Motion:
+    def _icp(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window) -> Motion:
         """T_pred_curr by projective point-to-plane ICP of the frame (source) onto the raycast
         (target: vertex and normal maps of the smoothed model depth), coarse to fine."""
         p = self.params
@@ -268,7 +266,7 @@ class ModelTracker(Tracker):
         # (depth-aware) and taking normals from the smoothed surface removed most of the bias
         # this left in the alignment (measured on the scenario: see the tests).
         model = _smooth_depth(view.depth, p.depth_diff)
-        fx, fy, cx, cy = self._window.intrinsics
+        fx, fy, cx, cy = window.intrinsics
         T = o3c.Tensor(np.eye(4))
         levels = len(p.icp_iterations)
         result = None
@@ -296,14 +294,16 @@ class ModelTracker(Tracker):
         except RuntimeError:  # degenerate system (too few correspondences)
             return Motion(None, quality=0.0)
         # Open3D divides the inliers by every pixel of the image: count valid ones instead
-        fitness = float(result.fitness) * z.size / max(self._window.valid, 1)
+        fitness = float(result.fitness) * z.size / max(window.valid, 1)
         if fitness < p.min_fitness:
             return Motion(None, quality=fitness)
         return Motion(T.numpy(), quality=fitness)
 
-    def _difodo(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast) -> Motion:
+    def _difodo(
+        self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window
+    ) -> Motion:
         """T_pred_curr by DIFODO with the raycast (in metres) as the previous depth image."""
-        fx, fy, cx, cy = self._window.intrinsics
+        fx, fy, cx, cy = window.intrinsics
         k = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
         # The raycast is at the prediction: the expected correction is zero (the default
         # prior), so DIFODO's velocity filter leans poorly constrained directions towards it.
@@ -312,15 +312,15 @@ class ModelTracker(Tracker):
             RGBDFrame(depth=depth, depth_scale=frame.depth_scale, **k),
         )
 
-    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
+    def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Fuse an accepted frame at its pose; a lost one only forgets the velocity."""
         if not ok:
             self.velocity = np.eye(4)
             return
-        self.velocity = self._motion
+        self.velocity = motion.T_prev_curr
         t0 = time.perf_counter()
         # Fusing the window is fusing the frame: voxels outside it project onto no depth.
-        w = self._window
+        w = motion.pending
         color = frame.color if self.params.color else None
         if color is not None and color.shape[:2] == frame.depth.shape:
             color = w.crop(color)

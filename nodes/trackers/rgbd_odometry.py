@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -54,6 +54,14 @@ class RgbdOdometryParams(TrackerParams):
     )
 
 
+class _Aligned(NamedTuple):
+    """A frame's images and its alignment, made the reference in `after_pose` if due."""
+
+    image: o3d.t.geometry.RGBDImage
+    T_ref_curr: np.ndarray | None = None  # None: not aligned (tracking lost)
+    fitness: float = float("nan")
+
+
 class RgbdOdometry(Tracker):
     """Open3D tensor RGB-D odometry, frame to frame or frame to key frame.
 
@@ -86,21 +94,14 @@ class RgbdOdometry(Tracker):
         self.consecutive_lost = 0
         self.keyframes = 0  # references taken (every frame in `frame` mode)
         self.last_rmse = float("nan")
-        self._image: o3d.t.geometry.RGBDImage | None = None
-        self._T_ref_curr: np.ndarray | None = None  # this frame's estimate, until committed
-        self._motion = np.eye(4)
-        self._fitness = float("nan")
         self._warned_no_color = False
 
     def estimate(self, frame: RGBDFrame) -> Motion:
-        self._T_ref_curr = None
-        self._image = None
         if np.count_nonzero(frame.depth) < self.params.min_valid_fraction * frame.depth.size:
             return Motion(None, quality=0.0)
-        self._image = self._rgbd(frame)
+        image = self._rgbd(frame)
         if self.ref is None:
-            self._T_ref_curr, self._motion, self._fitness = np.eye(4), np.eye(4), 1.0
-            return Motion(self._motion, quality=1.0)
+            return Motion(np.eye(4), quality=1.0, pending=_Aligned(image, np.eye(4), 1.0))
         T_prev_ref = np.linalg.inv(self.T_map_camera) @ self.T_map_ref
         guess = se3.inv(T_prev_ref) @ self.velocity  # T_ref_curr if the velocity holds
         method = self.params.method
@@ -111,7 +112,7 @@ class RgbdOdometry(Tracker):
             method = "PointToPlane"
         try:
             result = _odometry.rgbd_odometry_multi_scale(
-                self._image,
+                image,
                 self.ref,
                 o3d.core.Tensor(frame.K, o3d.core.float64),
                 o3d.core.Tensor(guess, o3d.core.float64),
@@ -122,40 +123,41 @@ class RgbdOdometry(Tracker):
                 self.loss,
             )
         except RuntimeError:  # degenerate system (too few correspondences)
-            return Motion(None, quality=0.0)
+            return Motion(None, quality=0.0, pending=_Aligned(image))
         # Open3D's fitness counts correspondences over all pixels: relate it to valid ones.
         valid = np.count_nonzero(
             (frame.depth > 0) & (frame.depth < self.params.depth_max * frame.depth_scale)
         )
-        self._fitness = min(1.0, float(result.fitness) * frame.depth.size / max(valid, 1))
+        fitness = min(1.0, float(result.fitness) * frame.depth.size / max(valid, 1))
         self.last_rmse = float(result.inlier_rmse)
-        if self._fitness < self.params.min_fitness:
-            return Motion(None, quality=self._fitness)
-        self._T_ref_curr = result.transformation.numpy()
-        self._motion = T_prev_ref @ self._T_ref_curr
-        return Motion(self._motion, quality=self._fitness)
+        if fitness < self.params.min_fitness:
+            return Motion(None, quality=fitness, pending=_Aligned(image, None, fitness))
+        T_ref_curr = result.transformation.numpy()
+        pending = _Aligned(image, T_ref_curr, fitness)
+        return Motion(T_prev_ref @ T_ref_curr, quality=fitness, pending=pending)
 
-    def after_pose(self, frame: RGBDFrame, ok: bool) -> None:
-        p = self.params
+    def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
+        """Keep the velocity of an accepted frame; make the frame the reference when due."""
+        p, aligned = self.params, motion.pending
         if ok:
-            self.velocity = self._motion
+            self.velocity = motion.T_prev_curr
             self.consecutive_lost = 0
-            T = self._T_ref_curr
+            T = aligned.T_ref_curr
             new_ref = (
                 self.ref is None
                 or p.reference == "frame"
                 or np.linalg.norm(T[:3, 3]) > p.keyframe_m
                 or np.degrees(se3.rotation_angle(T)) > p.keyframe_deg
-                or self._fitness < p.keyframe_fitness
+                or aligned.fitness < p.keyframe_fitness
             )
         else:
             self.velocity = np.eye(4)
             self.consecutive_lost += 1
-            new_ref = self._image is not None and (
+            new_ref = aligned is not None and (
                 self.ref is None or self.consecutive_lost >= p.reanchor_after
             )
         if new_ref:
-            self.ref, self.T_map_ref = self._image, self.T_map_camera.copy()
+            self.ref, self.T_map_ref = aligned.image, self.T_map_camera.copy()
             self.keyframes += 1
             self.consecutive_lost = 0
 
