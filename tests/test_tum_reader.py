@@ -126,7 +126,19 @@ def _edit(path: Path, lineno: int, text: str) -> None:
         ),
         (
             lambda rk: _edit(rk / "depth.txt", 3, "abc depth/5.000000.png"),
-            r"depth.txt:3: bad timestamp 'abc'",
+            r"depth.txt:3: 'abc' is not a number",
+        ),
+        (
+            lambda rk: _edit(rk / "depth.txt", 4, "nan depth/5.033333.png"),
+            r"depth.txt:4: 'nan' is not a finite number",
+        ),
+        (
+            lambda rk: _edit(rk / "rgb.txt", 3, "5.000000 ../../../../etc/passwd"),
+            r"rgb.txt:3: file '../../../../etc/passwd' points outside the recording",
+        ),
+        (
+            lambda rk: _edit(rk / "depth.txt", 3, "5.000000 /etc/passwd"),
+            r"depth.txt:3: file '/etc/passwd' points outside the recording",
         ),
         (lambda rk: _edit(rk / "depth.txt", 3, "5.000000"), r"depth.txt:3: expected 'timestamp"),
         (
@@ -137,11 +149,29 @@ def _edit(path: Path, lineno: int, text: str) -> None:
             lambda rk: (rk / "intrinsics.txt").write_text("585 585\n"),
             r"intrinsics.txt:1: expected 'fx fy cx cy'",
         ),
-        (lambda rk: (rk / "scale.txt").write_text("# x\nmm\n"), r"scale.txt:2: expected a number"),
+        (lambda rk: (rk / "scale.txt").write_text("# x\nmm\n"), r"scale.txt:2: 'mm' is not a"),
+        (lambda rk: (rk / "scale.txt").write_text("inf\n"), r"scale.txt:1: 'inf' is not a finite"),
         (
             lambda rk: (rk / "groundtruth.txt").write_text("5.0 1 2 3\n"),
             r"groundtruth.txt:1: expected 8 numbers",
         ),
+        (
+            lambda rk: _edit(rk / "groundtruth.txt", 4, "5.033333 nan 0 0 0 0 0 1"),
+            r"groundtruth.txt:4: 'nan' is not a finite number",
+        ),
+        (
+            lambda rk: _edit(rk / "groundtruth.txt", 4, "5.033333 0 0 inf 0 0 0 1"),
+            r"groundtruth.txt:4: 'inf' is not a finite number",
+        ),
+        (
+            lambda rk: _edit(rk / "groundtruth.txt", 4, "5.033333 0 0 0 0 0 0 0"),
+            r"groundtruth.txt:4: zero quaternion",
+        ),
+        (
+            lambda rk: _edit(rk / "groundtruth.txt", 4, "5.000000 0 0 0 0 0 0 1"),
+            r"groundtruth.txt:4: timestamp 5.000000 repeated \(line 3",
+        ),
+        (lambda rk: (rk / "groundtruth.txt").write_text(""), r"groundtruth.txt: no poses"),
     ],
     ids=[
         "folder",
@@ -151,11 +181,20 @@ def _edit(path: Path, lineno: int, text: str) -> None:
         "order",
         "repeated",
         "stamp",
+        "nan-stamp",
+        "traversal",
+        "absolute",
         "line",
         "png-missing",
         "intrinsics",
         "scale",
+        "scale-inf",
         "gt",
+        "gt-nan",
+        "gt-inf",
+        "gt-zero-quaternion",
+        "gt-repeated",
+        "gt-empty",
     ],
 )
 def test_bad_recording_is_named_before_anything_runs(tmp_path, damage, message) -> None:

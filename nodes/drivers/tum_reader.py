@@ -107,11 +107,8 @@ class TumReader(Source):
         if p.ground_truth and gt_path.is_file():
             try:
                 gt_stamps, self.gt_poses = tum.read_trajectory(gt_path)
-            except tum.TumFormatError as exc:
+            except tum.TumFormatError as exc:  # names file and line
                 raise RecordingError(str(exc)) from exc
-            if np.any(np.diff(gt_stamps) <= 0):
-                k = int(np.argmax(np.diff(gt_stamps) <= 0)) + 1
-                raise RecordingError(f"{gt_path}: stamps must increase (data line {k + 1})")
             d_idx = np.array([d for d, _ in pairs])
             if p.pairing == "line":
                 gt_of = np.where(d_idx < len(gt_stamps), d_idx, -1)

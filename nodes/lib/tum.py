@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 import numpy as np
@@ -16,25 +16,55 @@ class TumFormatError(ValueError):
 
 
 def read_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Timestamps (N,) and poses (N,4,4) of a TUM trajectory file; `#` lines are comments."""
+    """Timestamps (N,) and poses (N,4,4) of a TUM trajectory file; `#` lines are comments.
+
+    Every number must be finite, each quaternion non-zero, the stamps strictly increasing and
+    the file not empty: a `TumFormatError` names the file and line otherwise.
+    """
     path = Path(path)
-    stamps, poses = [], []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
+    stamps: list[float] = []
+    poses, where = [], 0
+    for lineno, line in _data_lines(path, TumFormatError):
         parts = line.replace(",", " ").split()
         if len(parts) != 8:
             raise TumFormatError(
                 f"{path}:{lineno}: expected 8 numbers 't tx ty tz qx qy qz qw', got {len(parts)}"
             )
-        try:
-            values = np.array([float(p) for p in parts])
-        except ValueError as exc:
-            raise TumFormatError(f"{path}:{lineno}: {exc}") from exc
+        values = np.array([_number(path, lineno, p) for p in parts])
+        if not np.linalg.norm(values[4:]) > 0:
+            raise TumFormatError(f"{path}:{lineno}: zero quaternion (qx qy qz qw all 0)")
+        _check_increasing(f"{path}:{lineno}", parts[0], values[0], stamps, where, TumFormatError)
         stamps.append(values[0])
+        where = lineno
         poses.append(se3.from_tum(values[1:]))
+    if not stamps:
+        raise TumFormatError(f"{path}: no poses (empty, or only comments)")
     return np.array(stamps), np.array(poses).reshape(-1, 4, 4)
+
+
+def _number(
+    path: Path, lineno: int, token: str, error: type[TumFormatError] = TumFormatError
+) -> float:
+    """A finite float, or an `error` naming file, line and token."""
+    try:
+        value = float(token)
+    except ValueError:
+        raise error(f"{path}:{lineno}: {token!r} is not a number") from None
+    if not np.isfinite(value):
+        raise error(f"{path}:{lineno}: {token!r} is not a finite number")
+    return value
+
+
+def _check_increasing(
+    where: str, token: str, stamp: float, stamps: list[float], prev_line: int, error: type
+) -> None:
+    """Stamps must increase strictly: a repeat or a step back names both lines."""
+    if stamps and stamp <= stamps[-1]:
+        what = "repeated" if stamp == stamps[-1] else "out of order"
+        raise error(
+            f"{where}: timestamp {token} {what} (line {prev_line} has "
+            f"{stamps[-1]:.6f}); stamps must increase"
+        )
 
 
 def format_pose_line(stamp: float, T: np.ndarray) -> str:
@@ -80,14 +110,14 @@ class Index:
         return f"{self.path}:{self.lines[k]}"
 
 
-def _data_lines(path: Path) -> list[tuple[int, str]]:
-    """Non-comment, non-blank lines with their numbers; a missing file is a RecordingError."""
+def _data_lines(path: Path, error: type[TumFormatError] = RecordingError) -> list[tuple[int, str]]:
+    """Non-comment, non-blank lines with their numbers; a missing file is an `error`."""
     if not path.is_file():
-        raise RecordingError(f"{path}: missing file")
+        raise error(f"{path}: missing file")
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"{path}: unreadable ({exc})") from exc
+        raise error(f"{path}: unreadable ({exc})") from exc
     out = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
@@ -97,22 +127,24 @@ def _data_lines(path: Path) -> list[tuple[int, str]]:
 
 
 def read_index(path: str | Path) -> Index:
-    """Read `timestamp filename` lines; stamps must increase and the index must not be empty."""
+    """Read `timestamp filename` lines: finite, strictly increasing stamps; file names relative
+    and inside the recording (no `..`, no absolute path); not empty."""
     path = Path(path)
-    stamps, files, lines = [], [], []
+    stamps: list[float] = []
+    files: list[str] = []
+    lines: list[int] = []
     for lineno, line in _data_lines(path):
         parts = line.split()
         if len(parts) < 2:
             raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r}")
-        try:
-            t = float(parts[0])
-        except ValueError:
-            raise RecordingError(f"{path}:{lineno}: bad timestamp {parts[0]!r}") from None
-        if stamps and t <= stamps[-1]:
-            what = "repeated" if t == stamps[-1] else "out of order"
+        t = _number(path, lineno, parts[0], RecordingError)
+        prev = lines[-1] if lines else 0
+        _check_increasing(f"{path}:{lineno}", parts[0], t, stamps, prev, RecordingError)
+        name = PurePosixPath(parts[1].replace("\\", "/"))
+        if name.is_absolute() or ".." in name.parts or PureWindowsPath(parts[1]).drive:
             raise RecordingError(
-                f"{path}:{lineno}: timestamp {parts[0]} {what} (line {lines[-1]} has "
-                f"{stamps[-1]:.6f}); stamps must increase"
+                f"{path}:{lineno}: file {parts[1]!r} points outside the recording; index "
+                "entries must be relative paths inside its folder (e.g. depth/0001.png)"
             )
         stamps.append(t)
         files.append(parts[1])
@@ -129,12 +161,9 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     if not rows:
         raise RecordingError(f"{path}: empty (expected 'fx fy cx cy')")
     lineno, line = rows[0]
-    try:
-        values = np.array([float(x) for x in line.replace(",", " ").split()])
-    except ValueError:
-        raise RecordingError(
-            f"{path}:{lineno}: expected numbers 'fx fy cx cy', got {line!r}"
-        ) from None
+    values = np.array(
+        [_number(path, lineno, x, RecordingError) for x in line.replace(",", " ").split()]
+    )
     if len(values) < 4 or values[0] <= 0 or values[1] <= 0:
         raise RecordingError(
             f"{path}:{lineno}: expected 'fx fy cx cy' with fx, fy > 0, got {line!r}"
@@ -149,10 +178,7 @@ def read_scale(path: str | Path) -> float:
     if not rows:
         raise RecordingError(f"{path}: empty (expected the depth units per metre)")
     lineno, line = rows[0]
-    try:
-        scale = float(line.split()[0])
-    except ValueError:
-        raise RecordingError(f"{path}:{lineno}: expected a number, got {line!r}") from None
+    scale = _number(path, lineno, line.split()[0], RecordingError)
     if scale <= 0:
         raise RecordingError(f"{path}:{lineno}: depth scale must be > 0, got {scale}")
     return scale
