@@ -11,6 +11,7 @@ from pydantic import Field
 
 from rvdslam.nodes.lib import evaluate, metrics
 from rvdslam.nodes.lib.messages import Mesh, Pose
+from rvdslam.runtime.files import write_text_atomic
 from rvdslam.runtime.node import Emitted, Params, Sink
 
 
@@ -117,10 +118,10 @@ class Evaluator(Sink):
         self.report = self.evaluate()
         if self.gt_mesh_missing:
             self.report["notes"].append(self.gt_mesh_missing)
-        if self.params.path:
-            out = self.ctx.path(self.params.path)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps(self.report, indent=2) + "\n")
+        if self.params.path:  # atomic and size-checked: never half a metrics.json
+            write_text_atomic(
+                self.ctx.path(self.params.path), json.dumps(self.report, indent=2) + "\n"
+            )
         if self.gt_mesh_missing:  # the trajectory metrics are written; still fail loudly
             raise FileNotFoundError(self.gt_mesh_missing)
         return None

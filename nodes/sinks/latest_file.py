@@ -1,20 +1,21 @@
 """What the mesh and point-cloud writers share: write the newest message to a file, atomically.
 
 Each arrival can replace the file (`every`), so a run that is stopped or crashes still leaves
-the latest model; the file is written under a temporary name in the same folder and moved into
-place with `os.replace`, so a reader never sees half a file. `keep_all` also keeps one
+the latest model; the file is written under a temporary name in the same folder, read back and
+checked (`check`: the counts a subclass expects), and only then moved into place, so a reader
+never sees half a file and a full disk is a `WriteError` naming the file, not a truncated one. `keep_all` also keeps one
 numbered file per arrival (`mesh_0001.ply`, ...) for a time lapse; the plain path then gets
 the last message at the end of the stream.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any, ClassVar
 
 from pydantic import Field, field_validator
 
+from rvdslam.runtime.files import write_atomic
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.node import Emitted, Params, Sink
 
@@ -44,18 +45,6 @@ def numbered(path: Path, n: int) -> Path:
     return path.with_name(f"{path.stem}_{n:04d}{path.suffix}")
 
 
-def write_atomic(path: Path, write: Any) -> None:
-    """Call `write(tmp_path)` and move the result onto `path` (same folder, same suffix)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 class LatestFileWriter(Sink):
     """Base of the writers: subclasses declare `inputs` and implement `write`."""
 
@@ -72,8 +61,12 @@ class LatestFileWriter(Sink):
         """Write one message to `path` (the suffix selects the format)."""
         raise NotImplementedError
 
+    def check(self, path: Path, msg: Message) -> str | None:
+        """What is wrong with the file just written for `msg` (read back), or None."""
+        return None
+
     def _write(self, path: Path, msg: Message) -> None:
-        write_atomic(path, lambda tmp: self.write(tmp, msg))
+        write_atomic(path, lambda tmp: self.write(tmp, msg), lambda tmp: self.check(tmp, msg))
         self.files_written += 1
 
     def process(self, port: str, msg: Message) -> Emitted:

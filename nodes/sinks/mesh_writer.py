@@ -72,6 +72,19 @@ def write_mesh(path: Path, msg: Mesh) -> None:
         raise OSError(f"Open3D could not write {path}")
 
 
+def read_back_counts(path: Path) -> tuple[int, int]:
+    """Vertices and triangles of a mesh file as a reader sees them (0, 0 if unreadable)."""
+    suffix = path.suffix.lower()
+    if suffix in MESHIO_SUFFIXES:
+        try:
+            m = meshio.read(path, file_format=MESHIO_SUFFIXES[suffix])
+        except Exception:  # meshio raises many types; any parse failure is an incomplete file
+            return 0, 0
+        return len(m.points), sum(len(c.data) for c in m.cells if c.type == "triangle")
+    m = o3d.io.read_triangle_mesh(str(path))
+    return len(m.vertices), len(m.triangles)
+
+
 class MeshWriter(LatestFileWriter):
     """Write the latest mesh to PLY/STL/OBJ (Open3D) or VTK (meshio), atomically."""
 
@@ -85,6 +98,17 @@ class MeshWriter(LatestFileWriter):
     def write(self, path: Path, msg: Mesh) -> None:
         write_mesh(path, msg)
         self.vertices, self.triangles = len(msg.vertices), len(msg.triangles)
+
+    def check(self, path: Path, msg: Mesh) -> str | None:
+        """Read the file back: as many triangles (and, but for STL, vertices) as sent."""
+        vertices, triangles = read_back_counts(path)
+        want_t = len(np.asarray(msg.triangles).reshape(-1, 3))
+        want_v = len(np.asarray(msg.vertices).reshape(-1, 3))
+        if triangles != want_t:
+            return f"read back {triangles} of {want_t} triangles"
+        if path.suffix.lower() != ".stl" and vertices != want_v:  # STL repeats corners
+            return f"read back {vertices} of {want_v} vertices"
+        return None
 
     def summary(self) -> dict[str, Any]:
         return {

@@ -45,5 +45,11 @@ class PointCloudWriter(LatestFileWriter):
         write_cloud(path, msg)
         self.points = len(msg.points)
 
+    def check(self, path: Path, msg: PointCloud) -> str | None:
+        """Read the file back: as many points as sent."""
+        got = len(o3d.io.read_point_cloud(str(path)).points)
+        want = len(np.asarray(msg.points).reshape(-1, 3))
+        return None if got == want else f"read back {got} of {want} points"
+
     def summary(self) -> dict[str, Any]:
         return {**super().summary(), "points": self.points}

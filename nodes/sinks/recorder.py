@@ -3,7 +3,9 @@
 Layout (thesis 5.5.5): `rgb/<stamp>.png` (8-bit colour), `depth/<stamp>.png` (16-bit),
 `rgb.txt`, `depth.txt`, `intrinsics.txt`, `scale.txt`, and `groundtruth.txt` when frames
 carry a ground-truth pose. Every index line is flushed as it is written, so a run stopped
-half-way leaves a readable recording of the frames so far.
+half-way leaves a readable recording of the frames so far. PNGs are encoded in memory and
+written with their size checked; a failed write (a full disk) is a `WriteError` naming the
+file, and at the end the index files are read back and counted.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pydantic import Field
 
 from rvdslam.nodes.lib import tum
 from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.runtime.files import WriteError, guard
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.node import Emitted, Params, Sink
 
@@ -66,12 +69,15 @@ class Recorder(Sink):
 
     def _write_png(self, rel: str, image: np.ndarray) -> None:
         path = self.root / rel
-        ok = cv2.imwrite(
-            str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, self.params.png_compression]
+        ok, data = cv2.imencode(
+            ".png", image, [cv2.IMWRITE_PNG_COMPRESSION, self.params.png_compression]
         )
         if not ok:
-            raise OSError(f"could not write {path}")
-        self.bytes += path.stat().st_size
+            raise OSError(f"{path}: OpenCV could not encode the image as PNG")
+        guard(path, lambda: path.write_bytes(data.tobytes()))
+        if path.stat().st_size != data.size:
+            raise WriteError(f"{path}: {path.stat().st_size} of {data.size} bytes on disk")
+        self.bytes += data.size
 
     def process(self, port: str, msg: Message) -> Emitted:
         frame: RGBDFrame = msg  # type: ignore[assignment]
@@ -99,17 +105,33 @@ class Recorder(Sink):
 
     def _line(self, kind: str, text: str) -> None:
         f = self.files[kind] if kind == "depth" else self._index(kind)
-        f.write(text)
-        f.flush()
+
+        def write() -> None:
+            f.write(text)
+            f.flush()
+
+        guard(Path(f.name), write)
 
     def finish(self) -> Emitted:
+        """Flush the index files and read them back: one entry per frame written."""
         for f in self.files.values():
-            f.flush()
+            guard(Path(f.name), f.flush)
+        counts = {"depth": self.frames, "rgb": self.color_frames, "groundtruth": self.gt_frames}
+        for kind, f in self.files.items():
+            path = Path(f.name)
+            got = sum(
+                1 for line in path.read_text().splitlines() if line and not line.startswith("#")
+            )
+            if got != counts[kind]:
+                raise WriteError(f"{path}: incomplete ({got} of {counts[kind]} entries on disk)")
         return None
 
     def close(self) -> None:
         for f in self.files.values():
-            f.close()
+            try:
+                f.close()
+            except OSError as exc:  # every line was flushed: only a failed one is pending
+                self.ctx.log.warning("%s: closing: %s", f.name, exc)
         self.files = {}
 
     def reset(self) -> None:
