@@ -7,6 +7,8 @@ Exit codes: 0 done, 1 a node failed or vanished, 2 the graph or the command line
 from __future__ import annotations
 
 import argparse
+import ast
+import importlib.util
 import json
 import logging
 import os
@@ -27,6 +29,21 @@ log = logging.getLogger("rvdslam")
 def plugin_commands() -> dict[str, EntryPoint]:
     """Commands other packages add (`rvdslam.commands` entry points): name -> `main(argv)`."""
     return {ep.name: ep for ep in entry_points(group="rvdslam.commands")}
+
+
+def command_help(ep: EntryPoint) -> str:
+    """First line of a command's docstring, read from its source: `--help` imports no command.
+
+    Importing them all (Open3D, numba) made `rvdslam --help` take 2.6 s and 317 MB.
+    """
+    try:
+        spec = importlib.util.find_spec(ep.module)
+        tree = ast.parse(Path(spec.origin).read_text()) if spec and spec.origin else None
+    except (ImportError, OSError, SyntaxError, ValueError):
+        tree = None
+    funcs = [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)] if tree else []
+    doc = next((ast.get_docstring(f) or "" for f in funcs if f.name == ep.attr), "")
+    return doc.strip().splitlines()[0].rstrip(".") if doc.strip() else ""
 
 
 def _graph_args(p: argparse.ArgumentParser) -> None:
@@ -145,8 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_arguments(p)
 
     for name, ep in sorted(plugin_commands().items()):
-        doc = (getattr(ep.load(), "__doc__", None) or "").strip()
-        first = doc.splitlines()[0].rstrip(".") if doc else ""
+        first = command_help(ep)
         p = sub.add_parser(name, help=first[:1].lower() + first[1:] or None, add_help=False)
         p.add_argument("rest", nargs=argparse.REMAINDER)
     return parser

@@ -10,6 +10,7 @@ reported together and nothing starts.
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,17 +18,38 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from rvdslam.runtime import yamlfile
 from rvdslam.runtime.codec import COMPRESSIONS
 from rvdslam.runtime.messages import Status, is_compatible
 from rvdslam.runtime.node import Node, Params, Source
 from rvdslam.runtime.registry import UnknownNodeType, resolve, suggest
 
 MODES = ("lossless", "realtime")
-GRAPH_KEYS = ("name", "description", "mode", "queue", "machines", "nodes")
+GRAPH_KEYS = ("name", "description", "mode", "queue", "machines", "plugins", "nodes")
+MACHINE_KEYS = ("listen", "control")
 NODE_KEYS = ("type", "params", "inputs", "machine", "process", "compress")
 INPUT_KEYS = ("from", "queue", "mode")
 TELEMETRY = "@telemetry"  # an input wired here receives every node's Status, about once a second
 DEFAULT_QUEUE = 4  # lossless; a realtime input keeps only the newest message
+# node and graph names become key expressions and folder names: a word, at most 64 characters
+NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]{0,63}")
+NAME_RULE = "letters, digits, _ and - (not first), at most 64 characters"
+ENDPOINT = re.compile(
+    r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.-]*):(\d{1,5})(#[^\s]*)?"
+)
+ENDPOINT_RULE = "PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls or quic, e.g. tcp/192.0.2.10:7447"
+
+
+def endpoint_problem(endpoint: object) -> str | None:
+    """Why `endpoint` is not a Zenoh endpoint rvdslam accepts, or None if it is one."""
+    if not isinstance(endpoint, str):
+        return f"expected an endpoint string, got {endpoint!r}"
+    m = ENDPOINT.fullmatch(endpoint)
+    if m is None:
+        return f"malformed endpoint {endpoint!r}"
+    if int(m.group(3)) > 65535:
+        return f"port {m.group(3)} of {endpoint!r} is over 65535"
+    return None
 
 
 @dataclass
@@ -88,6 +110,9 @@ class Graph:
     machines: dict[str, dict[str, Any]]
     file: str = "<graph>"
     notes: list[str] = field(default_factory=list)
+    plugin_dirs: list[Path] = field(
+        default_factory=list
+    )  # where `module:Class` types may come from
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved graph (every param explicit), as saved in the run folder."""
@@ -114,6 +139,8 @@ class Graph:
         out: dict[str, Any] = {"name": self.name, "mode": self.mode, "nodes": nodes}
         if self.machines:
             out["machines"] = self.machines
+        if self.plugin_dirs:  # absolute: a `process:` worker reads this copy from the run folder
+            out["plugins"] = [str(d) for d in self.plugin_dirs]
         return out
 
     def consumers(self, node: str, port: str) -> list[tuple[str, str]]:
@@ -130,30 +157,6 @@ class Graph:
         return sorted(names)
 
 
-# --- YAML with line numbers ---------------------------------------------------------------
-def _line_map(text: str) -> tuple[dict[tuple[str, ...], int], list[tuple[tuple[str, ...], int]]]:
-    """Line of every mapping key by path, and duplicate keys found (YAML loaders drop them)."""
-    lines: dict[tuple[str, ...], int] = {}
-    duplicates: list[tuple[tuple[str, ...], int]] = []
-
-    def walk(node: yaml.Node, path: tuple[str, ...]) -> None:
-        if isinstance(node, yaml.MappingNode):
-            seen: set[str] = set()
-            for key, value in node.value:
-                k = str(key.value)
-                here = (*path, k)
-                if k in seen:
-                    duplicates.append((here, key.start_mark.line + 1))
-                seen.add(k)
-                lines.setdefault(here, key.start_mark.line + 1)
-                walk(value, here)
-
-    root = yaml.compose(text, Loader=yaml.SafeLoader)
-    if root is not None:
-        walk(root, ())
-    return lines, duplicates
-
-
 def parse_override(item: str) -> tuple[str, str, Any]:
     """`node.field=value` (value parsed as YAML) -> (node, field, value)."""
     target, eq, raw = item.partition("=")
@@ -167,6 +170,25 @@ def parse_override(item: str) -> tuple[str, str, Any]:
     return node, key.strip(), value
 
 
+def _read(file: str) -> str:
+    """The graph file's text; its size is checked before a byte is read."""
+    try:
+        size = Path(file).stat().st_size
+        if size > yamlfile.MAX_BYTES:
+            raise GraphError(
+                file,
+                [
+                    GraphIssue(
+                        f"refused: file is {size:,} bytes; the limit is {yamlfile.MAX_BYTES:,}"
+                    )
+                ],
+            )
+        return Path(file).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else "not a UTF-8 text file"
+        raise GraphError(file, [GraphIssue(f"cannot read graph file: {why}")]) from exc
+
+
 def load_graph(
     path: str | Path | None = None,
     *,
@@ -178,14 +200,11 @@ def load_graph(
     """Read, override and validate a graph; raises GraphError listing every problem."""
     file = str(path) if path is not None else "<graph>"
     if text is None:
-        try:
-            text = Path(file).read_text()
-        except (OSError, UnicodeDecodeError) as exc:
-            why = exc.strerror if isinstance(exc, OSError) else "not a UTF-8 text file"
-            raise GraphError(file, [GraphIssue(f"cannot read graph file: {why}")]) from exc
+        text = _read(file)
     try:
-        raw = yaml.safe_load(text)
-        lines, duplicates = _line_map(text)
+        raw, lines, duplicates = yamlfile.load(text)
+    except yamlfile.YamlLimitError as exc:
+        raise GraphError(file, [GraphIssue(f"refused: {exc}", line=exc.line)]) from exc
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
@@ -209,6 +228,7 @@ def load_graph(
         mode=mode,
         machine=machine,
         default_name=default_name,
+        folder=Path(file).resolve().parent if path is not None else None,
     )
 
 
@@ -222,17 +242,26 @@ def validate(
     mode: str | None = None,
     machine: str | None = None,
     default_name: str = "graph",
+    folder: Path | None = None,
 ) -> Graph:
-    """Validate a graph given as plain data (see `load_graph`)."""
-    return _Validator(file, lines or {}, list(duplicates)).run(
+    """Validate a graph given as plain data (see `load_graph`); `folder` holds its plug-ins."""
+    return _Validator(file, lines or {}, list(duplicates), folder).run(
         raw, list(overrides), mode, machine, default_name
     )
 
 
 class _Validator:
-    def __init__(self, file: str, lines: dict[tuple[str, ...], int], duplicates: list) -> None:
+    def __init__(
+        self,
+        file: str,
+        lines: dict[tuple[str, ...], int],
+        duplicates: list,
+        folder: Path | None,
+    ) -> None:
         self.file, self.lines, self.issues = file, lines, []
         self.notes: list[str] = []
+        self.folder = folder
+        self.plugin_dirs: list[Path] = [folder] if folder else []
         for path, line in duplicates:
             what = "node" if len(path) == 2 and path[0] == "nodes" else "key"
             self.add(
@@ -322,30 +351,25 @@ class _Validator:
                 f"queue must be a whole number >= 1, got {queue!r}", fld="queue", path=("queue",)
             )
             queue = None
-        machines = raw.get("machines") or {}
-        if not isinstance(machines, dict):
-            self.add(
-                "machines must map a machine name to its endpoints",
-                fld="machines",
-                path=("machines",),
-            )
-            machines = {}
+        machines = self._machines(raw.get("machines") or {})
+        self._plugins(raw.get("plugins") or [])
         specs: dict[str, NodeSpec] = {}
         for name, entry in nodes_raw.items():
             spec = self._node(str(name), entry, machines, name in type_overridden)
             if spec is not None:
                 specs[spec.name] = spec
         name = raw.get("name", default_name)
-        if not isinstance(name, str) or not name or any(c in name for c in "/*?$# "):
+        if not isinstance(name, str) or not NAME.fullmatch(name):
             self.add(
-                f"graph name {name!r} must be a non-empty word without / * ? $ # or spaces",
+                f"graph name {name!r} is not allowed",
                 fld="name",
                 path=("name",),
+                hint=f"it names the run folder: use {NAME_RULE}",
             )
         self.fail_if_any()
         self._wire(specs, graph_mode if graph_mode in MODES else "lossless", queue)
         self._check_cycles(specs)
-        graph = Graph(name, graph_mode, specs, machines, self.file, self.notes)
+        graph = Graph(name, graph_mode, specs, machines, self.file, self.notes, self.plugin_dirs)
         if machine is not None and machine not in graph.machine_names():
             known = graph.machine_names()
             close = suggest(machine, known)
@@ -360,6 +384,57 @@ class _Validator:
             )
         self.fail_if_any()
         return graph
+
+    def _machines(self, raw: Any) -> dict[str, dict[str, Any]]:
+        """`machines:` as name -> {listen, control}, every endpoint checked."""
+        if not isinstance(raw, dict):
+            self.add(
+                "machines must map a machine name to its endpoints",
+                fld="machines",
+                path=("machines",),
+            )
+            return {}
+        for name, entry in raw.items():
+            path = ("machines", str(name))
+            if not isinstance(entry, dict):
+                self.add("a machine must be a mapping {listen: ..., control: ...}", path=path)
+                continue
+            for key, value in entry.items():
+                if key not in MACHINE_KEYS:
+                    self.add(
+                        f"unknown machine key {key!r}",
+                        fld=f"machines.{name}",
+                        path=(*path, str(key)),
+                        hint=f"valid keys: {', '.join(MACHINE_KEYS)}",
+                    )
+                    continue
+                for endpoint in value if isinstance(value, list) else [value]:
+                    if problem := endpoint_problem(endpoint):
+                        self.add(
+                            problem,
+                            fld=f"machines.{name}.{key}",
+                            path=(*path, str(key)),
+                            hint=ENDPOINT_RULE,
+                        )
+        return raw
+
+    def _plugins(self, raw: Any) -> None:
+        """`plugins:` folders (relative to the graph's folder) that `module:Class` types use."""
+        if not isinstance(raw, list):
+            raw = [raw]
+        for entry in raw:
+            folder = Path(str(entry)).expanduser()
+            if not folder.is_absolute():
+                folder = (self.folder or Path.cwd()) / folder
+            if not isinstance(entry, str) or not folder.is_dir():
+                self.add(
+                    f"plug-in folder {entry!r} not found",
+                    fld="plugins",
+                    path=("plugins",),
+                    hint="a list of folders, relative to the graph file",
+                )
+            elif folder.resolve() not in self.plugin_dirs:
+                self.plugin_dirs.append(folder.resolve())
 
     def _apply_overrides(self, nodes_raw: dict, overrides: list[str]) -> set[str]:
         type_overridden: set[str] = set()
@@ -401,11 +476,12 @@ class _Validator:
         self, name: str, entry: Any, machines: dict, type_overridden: bool
     ) -> NodeSpec | None:
         path = ("nodes", name)
-        if "/" in name or not name or any(c in name for c in "*?$# ."):
+        if not NAME.fullmatch(name):
             self.add(
-                f"node name {name!r} must be a word without / * ? $ # . or spaces",
+                f"node name {name!r} is not allowed",
                 node=name,
                 path=path,
+                hint=f"it names keys and files: use {NAME_RULE}",
             )
             return None
         if not isinstance(entry, dict):
@@ -435,7 +511,7 @@ class _Validator:
             )
             return None
         try:
-            cls = resolve(type_name)
+            cls = resolve(type_name, self.plugin_dirs)
         except UnknownNodeType as exc:
             self.add(str(exc), node=name, fld="type", path=(*path, "type"), hint=exc.hint)
             return None

@@ -17,6 +17,11 @@ REDKITCHEN = DATA / "redkitchen-50"
 CLI = [sys.executable, "-m", "rvdslam.runtime.cli"]
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
+# Test graphs name `tests.nodes:...` types; rvdslam never imports from the working directory,
+# so every process a test starts (and the `process:` workers they start) finds them here.
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [str(REPO), *([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])]
+)
 
 
 def write_graph(tmp_path: Path, text: str, name: str = "graph.yaml") -> Path:
