@@ -11,6 +11,7 @@ NODES: dict[str, str] = {
     "rerun_viewer": "rvdslam.nodes.sinks.rerun_viewer:RerunViewer",
     "scenario": "rvdslam.nodes.drivers.scenario:Scenario",
     "tum_reader": "rvdslam.nodes.drivers.tum_reader:TumReader",
+    "realsense": "rvdslam.nodes.drivers.realsense:RealSense",
     "recorder": "rvdslam.nodes.sinks.recorder:Recorder",
     "tsdf": "rvdslam.nodes.mappers.tsdf:Tsdf",
     "keyframe_tsdf": "rvdslam.nodes.mappers.keyframe_tsdf:KeyframeTsdf",

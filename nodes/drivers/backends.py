@@ -1,0 +1,84 @@
+"""The optional sensor libraries: which are importable, and what to install when one is not.
+
+Each sensor node imports its library through `require`, so a missing library gives the same
+one-paragraph install message wherever it is noticed (`rvdslam nodes NAME`, `check`, `run`,
+`devices`): the registry reports an `ImportError` from a node module as a usage error (exit 2).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib
+from dataclasses import dataclass
+from types import ModuleType
+
+
+@dataclass(frozen=True)
+class Backend:
+    """One sensor library: the module to import and how to get it."""
+
+    name: str
+    module: str
+    sensor: str
+    install: str
+    library: str | None = None  # a shared library the module loads only when a sensor opens
+
+
+BACKENDS: dict[str, Backend] = {
+    "realsense": Backend(
+        "realsense",
+        "pyrealsense2",
+        "Intel RealSense (D4xx, L515)",
+        "pip install 'rvdslam[realsense]' (the pyrealsense2 wheel of librealsense)",
+    ),
+    "kinect2": Backend(
+        "kinect2",
+        "pylibfreenect2",
+        "Microsoft Kinect v2",
+        "build libfreenect2 (README, section 'Kinect v2'), then "
+        "LIBFREENECT2_INSTALL_PREFIX=<prefix> pip install 'rvdslam[kinect2]'",
+    ),
+    "azure_kinect": Backend(
+        "azure_kinect",
+        "open3d",
+        "Microsoft Azure Kinect",
+        "install the Azure Kinect Sensor SDK (libk4a1.4, libk4a1.4-dev) so that Open3D's "
+        "AzureKinectSensor can load libk4a (README, section 'Azure Kinect')",
+        library="libk4a.so",  # Open3D dlopens it on connect and aborts the process without it
+    ),
+}
+
+
+class BackendMissing(ImportError):
+    """A sensor library is not installed; the message says what to install."""
+
+
+def message(name: str, reason: str) -> str:
+    b = BACKENDS[name]
+    return f"the {name} node needs {b.module} for the {b.sensor}, which is unusable here ({reason}); {b.install}"
+
+
+def require(name: str) -> ModuleType:
+    """Import backend `name`'s module (and load its library) or raise `BackendMissing`."""
+    b = BACKENDS[name]
+    try:
+        module = importlib.import_module(b.module)
+    except ImportError as exc:
+        raise BackendMissing(message(name, f"cannot import {b.module}: {exc}")) from None
+    if b.library is not None:
+        try:
+            ctypes.CDLL(b.library)
+        except OSError as exc:
+            raise BackendMissing(message(name, f"cannot load {b.library}: {exc}")) from None
+    return module
+
+
+def missing() -> dict[str, str]:
+    """Backend name -> install message, for every backend that cannot be used here."""
+    out = {}
+    for name in BACKENDS:
+        try:
+            require(name)
+        except BackendMissing as exc:
+            out[name] = str(exc)
+    return out

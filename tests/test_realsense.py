@@ -1,0 +1,228 @@
+"""The realsense node's real code path: recordings written by librealsense itself.
+
+Each recording is made inside the test with the SDK's `software_device` and `recorder`, from
+frames the test makes with known intrinsics, distortion and stamps, then played back by the
+node through `enable_device_from_file` - the same pipeline a live camera uses.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pyrealsense2 as rs  # a dev dependency: its absence must fail, not skip
+import pytest
+
+from rvdslam.nodes.drivers.realsense import RealSense
+from rvdslam.nodes.lib.tum import RecordingError
+from tests.conftest import rvdslam, write_graph
+
+W, H, FPS, N = 64, 48, 30, 12
+T0_MS = 5000.0
+DEPTH_K = (50.0, 51.0, 32.5, 23.5)
+COLOR_K = (60.0, 61.0, 31.0, 24.0)
+COEFFS = [0.1, -0.05, 0.001, 0.002, 0.01]
+
+
+def _stream(sensor, kind, index, uid, fmt, bpp, K):
+    intr = rs.intrinsics()
+    intr.width, intr.height = W, H
+    intr.fx, intr.fy, intr.ppx, intr.ppy = K
+    intr.model, intr.coeffs = rs.distortion.brown_conrady, COEFFS
+    vs = rs.video_stream()
+    vs.type, vs.index, vs.uid, vs.fmt, vs.bpp = kind, index, uid, fmt, bpp
+    vs.width, vs.height, vs.fps, vs.intrinsics = W, H, FPS, intr
+    return sensor.add_video_stream(vs).as_video_stream_profile()
+
+
+def images(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth (a tilted plane near 1.5 m), colour and IR of frame n, all different per frame."""
+    v, u = np.mgrid[0:H, 0:W]
+    depth = (1500 + 3 * u + n).astype(np.uint16)
+    color = np.dstack([(u * 4 + n) % 256, (v * 5) % 256, np.full_like(u, n * 7)]).astype(np.uint8)
+    ir = ((u + v + 11 * n) % 256).astype(np.uint8)
+    return depth, color, ir
+
+
+def stamp_ms(n: int) -> float:
+    return T0_MS + n * 1000.0 / FPS
+
+
+def write_recording(path: Path, frames: int = N, paced: bool = False) -> Path:
+    """A .db3 recording of a software device with depth, IR and colour sensors."""
+    dev = rs.software_device()
+    dev.register_info(rs.camera_info.name, "rvdslam test camera")
+    dev.register_info(rs.camera_info.serial_number, "000123")
+    stereo, rgb = dev.add_sensor("Stereo Module"), dev.add_sensor("RGB Camera")
+    dp = _stream(stereo, rs.stream.depth, 0, 0, rs.format.z16, 2, DEPTH_K)
+    ip = _stream(stereo, rs.stream.infrared, 1, 1, rs.format.y8, 1, DEPTH_K)
+    cp = _stream(rgb, rs.stream.color, 0, 2, rs.format.rgb8, 3, COLOR_K)
+    stereo.add_read_only_option(rs.option.depth_units, 0.001)
+    ext = rs.extrinsics()
+    ext.rotation, ext.translation = [1, 0, 0, 0, 1, 0, 0, 0, 1], [0.0, 0.0, 0.0]
+    dp.register_extrinsics_to(cp, ext)
+    recorder = rs.recorder(str(path), dev)
+    stereo.open([dp, ip])
+    rgb.open(cp)
+    stereo.start(lambda f: None)
+    rgb.start(lambda f: None)
+
+    def send(sensor, profile, image, bpp, n):
+        f = rs.software_video_frame()
+        f.pixels, f.stride, f.bpp = image, W * bpp, bpp
+        f.timestamp, f.domain = stamp_ms(n), rs.timestamp_domain.hardware_clock
+        f.frame_number, f.profile = n, profile
+        f.depth_units = 0.001
+        sensor.on_video_frame(f)
+
+    for n in range(frames):
+        depth, color, ir = images(n)
+        send(stereo, dp, depth, 2, n)
+        send(stereo, ip, ir, 1, n)
+        send(rgb, cp, color, 3, n)
+        if paced:  # the recorder stores capture times: pacing makes them 1/FPS apart
+            time.sleep(1.0 / FPS)
+    for s in (stereo, rgb):
+        s.stop()
+        s.close()
+    recorder.pause()
+    del recorder  # the file is complete once the recorder is released
+    return path
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    return write_recording(tmp_path_factory.mktemp("rs") / "take.db3")
+
+
+def play(path: Path, **params) -> tuple[RealSense, list]:
+    node = RealSense(path=str(path), realtime_playback=False, **params)
+    try:
+        frames = [e["frames"] for e in node.generate()]
+    finally:
+        node.close()
+    return node, frames
+
+
+def test_playback_returns_every_frame_as_written(recording):
+    node, frames = play(recording, ir=True, align="none")
+    assert len(frames) == N and node.unmatched == 0
+    for n, f in enumerate(frames):
+        depth, color, ir = images(n)
+        np.testing.assert_array_equal(f.depth, depth)
+        np.testing.assert_array_equal(f.color, color)
+        np.testing.assert_array_equal(f.ir, ir)
+        assert f.stamp == pytest.approx(stamp_ms(n) / 1000.0, abs=1e-6)
+        assert f.seq == n
+    f = frames[0]
+    np.testing.assert_allclose((f.fx, f.fy, f.cx, f.cy), DEPTH_K, rtol=1e-6)  # float32 in SDK
+    np.testing.assert_allclose(f.distortion, COEFFS, rtol=1e-6)
+    assert f.depth_scale == pytest.approx(1000.0, rel=1e-6)
+    assert node.device == {"name": "rvdslam test camera", "serial_number": "000123"}
+    assert node.rate_hz == FPS
+
+
+def test_depth_aligned_to_colour_takes_the_colour_intrinsics(recording):
+    _, frames = play(recording, align="depth_to_color", frames=3)
+    assert len(frames) == 3
+    f = frames[1]
+    np.testing.assert_allclose((f.fx, f.fy, f.cx, f.cy), COLOR_K, rtol=1e-6)
+    np.testing.assert_array_equal(f.color, images(1)[1])
+    valid = f.depth > 0
+    assert valid.mean() > 0.5  # a plane at 1.5 m seen by a slightly longer lens
+    # the plane rises 3 mm per depth pixel; resampled by the focal ratio onto the colour grid
+    assert f.depth[valid].min() >= 1500 and f.depth[valid].max() <= 1500 + 3 * W + 1
+
+
+def test_colour_registered_to_depth_keeps_depth_and_ir_untouched(recording):
+    _, frames = play(recording, ir=True, align="color_to_depth", frames=2)
+    depth, _, ir = images(1)
+    np.testing.assert_array_equal(frames[1].depth, depth)
+    np.testing.assert_array_equal(frames[1].ir, ir)
+    assert (frames[1].fx, frames[1].fy) == pytest.approx(DEPTH_K[:2])
+    assert frames[1].color.shape == (H, W, 3)
+
+
+def test_realtime_playback_is_paced_at_the_recorded_rate(tmp_path):
+    path = write_recording(tmp_path / "paced.db3", frames=10, paced=True)
+    node = RealSense(path=str(path), realtime_playback=True, color=False)
+    t0 = time.monotonic()
+    frames = [e["frames"] for e in node.generate()]
+    took = time.monotonic() - t0
+    node.close()
+    span = 9 / FPS
+    assert len(frames) >= 8  # real time may drop a frame while the test is slow; none here
+    # a lower bound only (a loaded machine makes it longer, never shorter): unpaced playback
+    # of the same file took under 0.03 s here
+    assert took >= 0.8 * span, f"played {len(frames)} frames in {took:.3f} s, recorded {span:.3f} s"
+
+
+def test_missing_and_truncated_recordings_are_named(tmp_path, recording):
+    with pytest.raises(RecordingError, match="not found"):
+        RealSense(path=str(tmp_path / "none.db3"))
+    cut = tmp_path / "cut.db3"
+    cut.write_bytes(recording.read_bytes()[:20000])
+    with pytest.raises(RecordingError, match=r"cut\.db3: cannot play RealSense recording"):
+        RealSense(path=str(cut))
+
+
+def test_stream_missing_from_recording_is_named(tmp_path):
+    path = tmp_path / "depth_only.db3"
+    dev = rs.software_device()
+    stereo = dev.add_sensor("Stereo Module")
+    dp = _stream(stereo, rs.stream.depth, 0, 0, rs.format.z16, 2, DEPTH_K)
+    recorder = rs.recorder(str(path), dev)
+    stereo.open(dp)
+    stereo.start(lambda f: None)
+    f = rs.software_video_frame()
+    f.pixels, f.stride, f.bpp = images(0)[0], W * 2, 2
+    f.timestamp, f.domain, f.frame_number, f.profile = (
+        T0_MS,
+        rs.timestamp_domain.hardware_clock,
+        0,
+        dp,
+    )
+    f.depth_units = 0.001
+    stereo.on_video_frame(f)
+    stereo.stop()
+    stereo.close()
+    del recorder
+    with pytest.raises(RecordingError, match="no color stream .*set color: false"):
+        RealSense(path=str(path))
+    _, frames = play(path, color=False)
+    assert len(frames) == 1 and frames[0].color is None
+
+
+def test_ir_with_depth_aligned_to_colour_is_refused():
+    with pytest.raises(ValueError, match="align: color_to_depth"):
+        RealSense.Params(ir=True, align="depth_to_color")
+
+
+def test_graph_records_a_recording_and_reports_a_bad_one(tmp_path, recording):
+    graph = write_graph(
+        tmp_path,
+        f"""
+name: rs-replay
+nodes:
+  camera: {{type: realsense, params: {{path: "{recording}", realtime_playback: false}}}}
+  rec: {{type: recorder, inputs: {{frames: camera/frames}}, params: {{path: rec}}}}
+""",
+    )
+    out = tmp_path / "run"
+    r = rvdslam("run", str(graph), "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert len((out / "rec" / "depth.txt").read_text().splitlines()) == 2 + N
+    bad = write_graph(
+        tmp_path,
+        f"""
+nodes:
+  camera: {{type: realsense, params: {{path: "{tmp_path / "gone.db3"}"}}}}
+  rec: {{type: recorder, inputs: {{frames: camera/frames}}}}
+""",
+        "bad.yaml",
+    )
+    r = rvdslam("run", str(bad), "--out", str(tmp_path / "bad"))
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "gone.db3: RealSense recording not found" in r.stdout + r.stderr
+    assert "Traceback" not in r.stdout + r.stderr
