@@ -1,4 +1,5 @@
-"""`rvdslam scenario --out DIR`: render the reference scenario as a TUM RGB-D recording."""
+"""`rvdslam scenario --out DIR [--target NAME]`: render a scenario as a TUM RGB-D recording;
+`rvdslam scenario --list` lists the target library."""
 
 from __future__ import annotations
 
@@ -11,6 +12,13 @@ import yaml
 from pydantic import ValidationError
 
 from rvdslam.nodes.drivers.scenario import Scenario, write_scenario
+from rvdslam.nodes.scene.targets import TARGETS
+
+
+def list_targets() -> str:
+    """The target library as a table: name, what it is, what makes it easy or hard."""
+    width = max(map(len, TARGETS))
+    return "\n".join(f"{t.name:<{width}}  {t.summary}; {t.character}" for t in TARGETS.values())
 
 
 def main(argv: list[str]) -> int:
@@ -18,11 +26,14 @@ def main(argv: list[str]) -> int:
     fields = Scenario.Params.model_fields
     ap = argparse.ArgumentParser(
         prog="rvdslam scenario",
-        description="Render the synthetic RACOON scenario (a spinning GEO satellite mock-up seen "
-        "by a Kinect v2) into a recording in the TUM layout, with ground truth and target.ply.",
+        description="Render the synthetic RACOON scenario (a target of the library spinning or "
+        "tumbling in front of a Kinect v2) into a recording in the TUM layout, with ground "
+        "truth and target.ply.",
         epilog="params: " + ", ".join(f"{k} (default {f.default!r})" for k, f in fields.items()),
     )
-    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--out", type=Path, help="output folder")
+    ap.add_argument("--target", help="library body (default geo; --list shows them)")
+    ap.add_argument("--list", action="store_true", help="list the target library and exit")
     ap.add_argument(
         "--set",
         dest="params",
@@ -33,7 +44,12 @@ def main(argv: list[str]) -> int:
     )
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
-    params = {}
+    if args.list:
+        print(list_targets())
+        return 0
+    if args.out is None:
+        ap.error("the following arguments are required: --out")
+    params = {} if args.target is None else {"target": args.target}
     for item in args.params:
         key, eq, value = item.partition("=")
         if not eq:

@@ -1,9 +1,15 @@
-"""The thesis's reference scenario, rendered: a satellite mock-up spinning in front of a Kinect v2.
+"""The thesis's reference scenario, rendered: a target turning in front of a Kinect v2.
 
-The target spins uniformly about its body z axis; that axis is tilted towards the sensor by
-`axis_tilt_deg` and rolled about the line of sight by `axis_roll_deg` (the thesis: "tilted
-diagonally towards the sensor"). The camera holds still `distance_m` from the spin centre,
-looking at it, in front of the static lab (stand, cloth-covered wall, floor).
+The target is one of the library's bodies (`target`: the GEO mock-up by default, or an upper
+stage, a cubesat, a box-wing satellite, a debris fragment, a sphere; `rvdslam scenario --list`).
+Its body z axis is tilted towards the sensor by `axis_tilt_deg` and rolled about the line of
+sight by `axis_roll_deg` (the thesis: "tilted diagonally towards the sensor"). `motion: spin`
+turns it uniformly about that axis at `spin_rate_dps` (the thesis's turntable); `motion:
+tumble` lets it tumble torque-free from an initial angular velocity of `spin_rate_dps` along
+`tumble_axis` (body frame) with principal moments `inertia` (the target's own by default):
+spin plus nutation, the rotation axis moving in space. The camera holds still `distance_m`
+from the centre of mass, looking at it, in front of the static lab (stand, cloth-covered
+wall, floor); `sun_direction` moves the lighting preset's light.
 
 Ground truth: `gt_pose` is `T_map_camera` with the **map = the target's body frame as first
 seen**, placed so that it coincides with the camera frame at frame 0. Frame 0's gt is
@@ -22,24 +28,40 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 import open3d as o3d
-from pydantic import Field
+from pydantic import Field, model_validator
 from scipy.spatial.transform import Rotation
 
 from rvdslam.nodes.lib import se3
 from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.nodes.scene.lab import lab_background
+from rvdslam.nodes.scene.motion import Spin, Tumble, check_body
 from rvdslam.nodes.scene.render import Renderer
-from rvdslam.nodes.scene.satellite import lab_background, satellite_mesh
+from rvdslam.nodes.scene.targets import TARGET_NAMES, target
 from rvdslam.runtime.node import Emitted, Params, Source
 
 
 class Scenario(Source):
-    """Synthetic RACOON scenario: a spinning GEO satellite mock-up seen by a Kinect v2, with gt."""
+    """Synthetic RACOON scenario: a spinning or tumbling target seen by a Kinect v2, with gt."""
 
     outputs: ClassVar = {"frames": RGBDFrame}
     rate_hz: float = 15.0
 
     class Params(Params):
-        spin_rate_dps: float = Field(2.0, ge=-90, le=90, description="spin rate about z [deg/s]")
+        target: Literal[TARGET_NAMES] = Field(
+            "geo", description="library body (rvdslam scenario --list)"
+        )
+        motion: Literal["spin", "tumble"] = Field(
+            "spin", description="spin: constant about body z | tumble: torque-free, nutating"
+        )
+        spin_rate_dps: float = Field(
+            2.0, ge=-90, le=90, description="spin rate about z (tumble: initial |w|) [deg/s]"
+        )
+        tumble_axis: tuple[float, float, float] = Field(
+            (0.25, 0.15, 1.0), description="tumble: initial angular velocity direction, body"
+        )
+        inertia: tuple[float, float, float] | None = Field(
+            None, description="tumble: principal moments x y z, relative (None: the target's)"
+        )
         distance_m: float = Field(2.0, ge=0.8, le=3.5, description="camera to spin centre [m]")
         axis_tilt_deg: float = Field(
             35.0, ge=-90, le=90, description="spin axis tilted towards the sensor [deg]"
@@ -50,6 +72,9 @@ class Scenario(Source):
         start_deg: float = Field(0.0, description="spin angle at frame 0 [deg]")
         lighting: Literal["lab", "sun_behind", "sun_left", "earth_albedo"] = Field(
             "lab", description="lighting preset"
+        )
+        sun_direction: tuple[float, float, float] | None = Field(
+            None, description="towards the light, camera frame (None: the preset's)"
         )
         duration_deg: float = Field(
             360.0, gt=0, le=3600, description="length of the run as spin angle [deg]"
@@ -67,10 +92,15 @@ class Scenario(Source):
         depth_scale: float = Field(1000.0, gt=0, le=10000, description="depth units per metre")
         noise: bool = Field(True, description="Kinect v2-like depth and colour noise")
         background: bool = Field(True, description="render the lab (stand, wall, floor)")
-        seed: int = Field(0, ge=0, description="random seed (noise, MLI crinkles)")
+        seed: int = Field(0, ge=0, description="random seed (noise, MLI crinkles, debris)")
         target_path: str = Field(
             "", description="also write the target mesh (map frame) here, for evaluation ('': no)"
         )
+
+        @model_validator(mode="after")
+        def _a_real_body(self) -> Scenario.Params:
+            check_body(self.inertia or (1.0, 1.0, 1.0), self.tumble_axis)
+            return self
 
     def setup(self) -> None:
         p = self.params
@@ -81,7 +111,8 @@ class Scenario(Source):
             raise ValueError("spin_rate_dps is 0: give `frames` instead of duration_deg")
         else:
             self.n_frames = max(1, round(p.duration_deg / abs(p.spin_rate_dps) * p.rate_hz))
-        self.target = satellite_mesh(seed=p.seed)
+        self.spec = target(p.target)
+        self.target = self.spec.build(p.seed)
         self.background = lab_background(p.distance_m) if p.background else None
         self.renderer = Renderer(
             self.target,
@@ -96,7 +127,14 @@ class Scenario(Source):
             noise=p.noise,
             depth_scale=p.depth_scale,
             seed=p.seed,
+            light_direction=p.sun_direction,
         )
+        if p.motion == "tumble":
+            inertia = p.inertia or self.spec.inertia
+            span = (self.n_frames - 1) / p.rate_hz
+            self.motion: Spin | Tumble = Tumble(inertia, p.tumble_axis, p.spin_rate_dps, span)
+        else:
+            self.motion = Spin(p.spin_rate_dps, p.start_deg)
         # spin axis: body z up (camera -y), tilted towards the camera, rolled about the view
         body_up = np.stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]], axis=1)
         tilt = Rotation.from_rotvec([np.deg2rad(p.axis_tilt_deg), 0, 0]).as_matrix()
@@ -107,13 +145,12 @@ class Scenario(Source):
         self.last_labels: np.ndarray | None = None  # per pixel of the last frame(labels=True)
 
     def spin_deg(self, i: int) -> float:
-        """Spin angle of frame `i` [deg]."""
+        """Spin angle of frame `i` [deg] (tumble: the initial rate times the time)."""
         return self.params.start_deg + self.params.spin_rate_dps * i / self.params.rate_hz
 
     def target_pose(self, i: int) -> np.ndarray:
         """T_camera_body of frame `i`: where the target is in the (fixed) camera frame."""
-        Rz = Rotation.from_rotvec([0, 0, np.deg2rad(self.spin_deg(i))]).as_matrix()
-        return self._base @ se3.make(Rz)
+        return self._base @ se3.make(self.motion.rotation(i / self.params.rate_hz))
 
     def gt_pose(self, i: int) -> np.ndarray:
         """Ground truth T_map_camera of frame `i` (identity at frame 0)."""
@@ -156,7 +193,14 @@ class Scenario(Source):
         return self.n_frames
 
     def summary(self) -> dict[str, Any]:
-        return {"frames": self.emitted, "planned_frames": self.n_frames, "rate_hz": self.rate_hz}
+        p = self.params
+        return {
+            "frames": self.emitted,
+            "planned_frames": self.n_frames,
+            "rate_hz": self.rate_hz,
+            "target": p.target,
+            "motion": p.motion,
+        }
 
 
 def write_scenario(

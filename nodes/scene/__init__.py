@@ -1,1 +1,1 @@
-"""The synthetic RACOON scene: satellite mock-up, lab background and a Kinect v2-like renderer."""
+"""The synthetic RACOON scene: the target library, its motion, the lab and a Kinect v2-like renderer."""

@@ -36,7 +36,7 @@ import numba
 import numpy as np
 import open3d as o3d
 
-from rvdslam.nodes.scene.satellite import MATERIALS, SceneMesh
+from rvdslam.nodes.scene.mesh import MATERIALS, SceneMesh
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,7 @@ class Renderer:
         edge_m: float = 0.04,
         mixed_fraction: float = 0.5,
         shadows: bool = True,
+        light_direction: tuple[float, float, float] | None = None,
     ) -> None:
         if lighting not in LIGHTING:
             raise ValueError(f"unknown lighting {lighting!r}; choose from {sorted(LIGHTING)}")
@@ -117,7 +118,10 @@ class Renderer:
         if max_range * depth_scale >= 65535:
             raise ValueError(f"max_range {max_range} m does not fit 16 bits at scale {depth_scale}")
         self.shadows = shadows
-        ldir = np.asarray(self.light.direction, dtype=float)
+        # `light_direction` (towards the light, camera frame) moves the preset's sun
+        ldir = np.asarray(light_direction or self.light.direction, dtype=float)
+        if ldir.shape != (3,) or not np.linalg.norm(ldir) > 0:
+            raise ValueError(f"light direction must be a non-zero 3-vector, got {ldir.tolist()}")
         self._ldir = ldir / np.linalg.norm(ldir)
         self.cos_grazing = float(np.cos(np.deg2rad(grazing_deg)))
         self.edge_m, self.mixed_fraction = edge_m, mixed_fraction

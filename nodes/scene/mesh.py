@@ -1,15 +1,8 @@
-"""Geometry of the RACOON scene: a generic GEO satellite mock-up and the static lab background.
-
-The mock-up follows the thesis (about 60 x 70 x 100 cm: bus plus solar wings) with the
-asymmetric details that make depth-only tracking possible: an off-centre antenna dish, a star
-tracker with its baffle on one face, three (not four) thruster pods, a radiator on one side
-and wings tilted differently about their booms. Body frame: x along the wings (1.0 m span),
-y through the radiator face, z the spin axis (0.7 m high); origin at the bus centre, which is
-also the spin centre.
+"""Triangle meshes with a material per triangle, and the primitives the scene's bodies are built of.
 
 Every triangle carries a material index (`SceneMesh.material`), so the renderer can shade and
-give depth noise per part. The bus is MLI: gold, specular, with crinkles (its faces are fine
-grids jittered by a few millimetres along the normal, as wrinkled foil is).
+give depth noise per part. `Builder` collects parts (Open3D primitives or raw arrays, placed by
+a rotation and a translation) into one `SceneMesh`.
 """
 
 from __future__ import annotations
@@ -47,6 +40,9 @@ MATERIALS: tuple[Material, ...] = (
     Material("cloth", (0.025, 0.025, 0.03), specular=0.0, ir=0.06),
     Material("stand", (0.32, 0.33, 0.36), specular=0.3, shininess=20.0, ir=0.55),
     Material("floor", (0.42, 0.41, 0.40), specular=0.05, shininess=8.0, ir=0.5),
+    # the other library targets (appended: existing indices stay)
+    Material("paint_white", (0.90, 0.90, 0.87), specular=0.2, shininess=12.0, ir=0.85),
+    Material("charred", (0.14, 0.12, 0.11), specular=0.35, shininess=25.0, ir=0.3),
 )
 MATERIAL_INDEX: dict[str, int] = {m.name: i for i, m in enumerate(MATERIALS)}
 
@@ -79,7 +75,7 @@ class SceneMesh:
         return SceneMesh(v, self.triangles, self.material, dict(self.parts))
 
 
-class _Builder:
+class Builder:
     """Collects parts (Open3D primitives or raw arrays) into one `SceneMesh`."""
 
     def __init__(self) -> None:
@@ -117,12 +113,12 @@ class _Builder:
         )
 
 
-def _box(sx: float, sy: float, sz: float) -> o3d.geometry.TriangleMesh:
+def box(sx: float, sy: float, sz: float) -> o3d.geometry.TriangleMesh:
     """An axis-aligned box centred at the origin."""
     return o3d.geometry.TriangleMesh.create_box(sx, sy, sz).translate((-sx / 2, -sy / 2, -sz / 2))
 
 
-def _grid_box(
+def grid_box(
     size: tuple[float, float, float], n: int, jitter: float, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """A box centred at the origin whose faces are n x n grids; interior grid vertices move
@@ -157,7 +153,7 @@ def _grid_box(
     return np.concatenate(verts), np.concatenate(tris)
 
 
-def _paraboloid(radius: float, depth: float, rings: int = 8, sectors: int = 36):
+def paraboloid(radius: float, depth: float, rings: int = 8, sectors: int = 36):
     """A dish opening towards +z, vertex at the origin."""
     r = np.linspace(0.0, radius, rings + 1)[1:]
     phi = np.linspace(0.0, 2 * np.pi, sectors, endpoint=False)
@@ -174,7 +170,7 @@ def _paraboloid(radius: float, depth: float, rings: int = 8, sectors: int = 36):
     return v, np.array(tris)
 
 
-def _along(direction: np.ndarray) -> np.ndarray:
+def along(direction: np.ndarray) -> np.ndarray:
     """Rotation taking +z to `direction`."""
     d = np.asarray(direction, dtype=float)
     d /= np.linalg.norm(d)
@@ -182,80 +178,22 @@ def _along(direction: np.ndarray) -> np.ndarray:
     return rot.as_matrix()
 
 
-def satellite_mesh(seed: int = 0) -> SceneMesh:
-    """The mock-up in its body frame (x wings, z spin axis, origin at the bus centre)."""
-    rng = np.random.default_rng(seed)
-    b = _Builder()
-    bx, by, bz = 0.36, 0.36, 0.40
-    b.add("bus", _grid_box((bx, by, bz), 10, 0.003, rng), "mli_gold")
-    b.add("radiator", _box(0.28, 0.008, 0.30), "radiator", t=(0.0, by / 2 + 0.004, -0.02))
-    # launch adapter ring and apogee engine below the bus
-    ring = o3d.geometry.TriangleMesh.create_cylinder(0.11, 0.04, 32)
-    b.add("adapter", ring, "aluminium", t=(0.0, 0.0, -bz / 2 - 0.02))
-    nozzle = o3d.geometry.TriangleMesh.create_cone(0.06, 0.11, 24)
-    b.add("engine", nozzle, "thruster", R=_along([0, 0, -1]), t=(0.0, 0.0, -bz / 2 - 0.04))
-    # solar wings: a boom and two hinged panels each side, tilted differently about the boom
-    for side, tilt in ((1.0, np.deg2rad(-12.0)), (-1.0, np.deg2rad(28.0))):
-        R = Rotation.from_rotvec([tilt, 0.0, 0.0]).as_matrix()
-        boom = o3d.geometry.TriangleMesh.create_cylinder(0.012, 0.08, 12)
-        b.add("booms", boom, "boom", R=_along([side, 0, 0]), t=(side * (bx / 2 + 0.04), 0, 0))
-        for k, x0 in enumerate((0.26, 0.385)):
-            xc = side * (x0 + 0.0575)
-            b.add("panels", _box(0.115, 0.012, 0.36), "panel_back", R=R, t=(xc, 0.0, 0.0))
-            # a 3 x 6 grid of cells on the front (+y) face of each panel
-            for i in range(3):
-                for j in range(6):
-                    c = np.array([xc + (i - 1) * 0.036, 0.0068, (j - 2.5) * 0.057])
-                    if k == 1 and side < 0 and (i, j) == (2, 5):
-                        continue  # a missing cell: one more asymmetry
-                    b.add("cells", _box(0.033, 0.002, 0.053), "solar_cell", R=R, t=R @ c)
-    # antenna dish on a mast, off-centre on the top face, looking up and towards +y
-    mast_top = np.array([0.07, -0.03, bz / 2 + 0.07])
-    mast = o3d.geometry.TriangleMesh.create_cylinder(0.018, 0.07, 16)
-    b.add("mast", mast, "aluminium", t=(0.07, -0.03, bz / 2 + 0.035))
-    axis = np.array([0.0, 0.35, 1.0])
-    Rd = _along(axis)
-    b.add("dish", _paraboloid(0.15, 0.05), "dish", R=Rd, t=mast_top)
-    feed_dir = Rd @ np.array([0.0, 0.0, 1.0])
-    strut = o3d.geometry.TriangleMesh.create_cylinder(0.006, 0.11, 8)
-    b.add("feed", strut, "boom", R=Rd, t=mast_top + feed_dir * 0.055)
-    b.add("feed", _box(0.035, 0.035, 0.03), "sensor", R=Rd, t=mast_top + feed_dir * 0.115)
-    # three thruster pods (the fourth corner is empty)
-    for x, y, z in ((0.15, -0.15, 0.17), (-0.15, -0.15, -0.17), (0.15, 0.15, -0.17)):
-        b.add("thrusters", _box(0.05, 0.05, 0.05), "thruster", t=(x, y, z))
-        cone = o3d.geometry.TriangleMesh.create_cone(0.018, 0.04, 12)
-        out = np.array([np.sign(x), np.sign(y), 0.0])
-        b.add("thrusters", cone, "aluminium", R=_along(-out), t=np.array([x, y, z]) + 0.065 * out)
-    # star tracker with its baffle on the -y face, sun sensor, omni antenna rod
-    st = np.array([-0.09, -by / 2 - 0.04, 0.11])
-    b.add("star_tracker", _box(0.07, 0.08, 0.08), "sensor", t=st)
-    baffle_dir = np.array([-0.3, -1.0, 0.4])
-    Rb = _along(baffle_dir)
-    baffle = o3d.geometry.TriangleMesh.create_cylinder(0.032, 0.08, 20)
-    b.add("star_tracker", baffle, "sensor", R=Rb, t=st + Rb @ np.array([0, 0, 0.07]))
-    b.add("sun_sensor", _box(0.045, 0.02, 0.045), "aluminium", t=(0.10, -by / 2 - 0.01, -0.12))
-    rod = o3d.geometry.TriangleMesh.create_cylinder(0.006, 0.16, 8)
-    b.add("omni", rod, "boom", t=(-0.15, 0.13, bz / 2 + 0.08))
-    return b.build()
-
-
-def lab_background(distance_m: float = 2.0) -> SceneMesh:
-    """The static lab in the camera frame (x right, y down, z forward) for a target centred at
-    `(0, 0, distance_m)`: the support stand behind and below the target, a wall covered with
-    black cloth 1.6 m behind it, and the floor 1.6 m below the optical axis (beyond the
-    thesis box filter's z_max = 2.3 m even in the bottom image row)."""
-    b = _Builder()
-    wall_z = distance_m + 1.6
-    floor_y = 1.6
-    b.add("wall", _box(8.0, 6.0, 0.02), "cloth", t=(0.0, floor_y - 3.0, wall_z + 0.01))
-    b.add("floor", _box(8.0, 0.02, wall_z + 0.5), "floor", t=(0.0, floor_y + 0.01, wall_z / 2))
-    # stand: base plate, column and a horizontal arm to the back of the rotary mount
-    sz = distance_m + 0.55
-    b.add("stand", _box(0.6, 0.03, 0.6), "stand", t=(0.0, floor_y - 0.015, sz))
-    top_y = 0.12
-    col_h = floor_y - top_y
-    b.add("stand", _box(0.10, col_h, 0.10), "stand", t=(0.0, top_y + col_h / 2, sz))
-    b.add("stand", _box(0.08, 0.08, 0.30), "stand", t=(0.0, top_y + 0.04, sz - 0.15))
-    # lab truss across the top of the view (cut away by the box filter's v_min)
-    b.add("truss", _box(6.0, 0.15, 0.15), "stand", t=(0.0, -1.45, distance_m + 1.0))
-    return b.build()
+def lathe(profile: np.ndarray | list, sectors: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """A surface of revolution about z through the profile points `(r, z)`, in order; a point
+    with r = 0 is a pole (one vertex). Open where the profile ends off the axis."""
+    prof = np.asarray(profile, dtype=float)
+    phi = np.linspace(0.0, 2 * np.pi, sectors, endpoint=False)
+    verts: list[np.ndarray] = []
+    rings: list[np.ndarray] = []  # vertex indices of each profile point, `sectors` long
+    for r, z in prof:
+        n = 1 if r == 0 else sectors
+        start = sum(len(v) for v in verts)
+        ring = np.stack([r * np.cos(phi[:n]), r * np.sin(phi[:n]), np.full(n, z)], 1)
+        verts.append(ring)
+        rings.append(np.resize(np.arange(start, start + n), sectors))
+    tris = []
+    for a, b in zip(rings[:-1], rings[1:], strict=True):
+        a1, b1 = np.roll(a, -1), np.roll(b, -1)
+        for t in (np.stack([a, b, b1], 1), np.stack([a, b1, a1], 1)):
+            tris.append(t[(t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])])
+    return np.concatenate(verts), np.concatenate(tris)
