@@ -35,3 +35,13 @@ nodes:
     type: evaluator
     inputs: {poses: tracker/poses, mesh: mapper/mesh}
     params: {gt_mesh: target.ply}
+  # what to look at afterwards: report.png (trajectory, errors, rates, mesh by error) and
+  # viewer.rrd (`rvdslam view RUN_DIR`); images once a second keep the recording small
+  report:
+    type: report
+    inputs: {poses: tracker/poses, mesh: mapper/mesh, status: "@telemetry"}
+    params: {gt_mesh: target.ply}
+  viewer:
+    type: rerun_viewer
+    inputs: {frames: box/frames, poses: tracker/poses, mesh: mapper/mesh, status: "@telemetry"}
+    params: {mode: save, path: viewer.rrd, image_every: 15, jpeg_quality: 80}

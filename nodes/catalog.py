@@ -27,4 +27,5 @@ NODES: dict[str, str] = {
     "undistort": "rvdslam.nodes.filters.undistort:Undistort",
     "mesh_writer": "rvdslam.nodes.sinks.mesh_writer:MeshWriter",
     "pointcloud_writer": "rvdslam.nodes.sinks.pointcloud_writer:PointCloudWriter",
+    "report": "rvdslam.nodes.sinks.report:Report",
 }

@@ -301,6 +301,9 @@ def _print_outcome(out: Path, code: int) -> None:
         f"{summary['status']} in {summary['duration_s']:.1f} s (exit {code}); outputs in {out}",
         markup=False,
     )
+    from rvdslam.runtime.results import metrics_table
+
+    print(metrics_table(summary), end="", flush=True)  # the headline figures, last on stdout
 
 
 def cmd_nodes(args: argparse.Namespace) -> int:

@@ -13,6 +13,10 @@ from pathlib import Path
 
 from rvdslam.nodes.lib.evaluate import evaluate_files, format_report
 from rvdslam.nodes.lib.tum import TumFormatError
+from rvdslam.nodes.sinks.evaluator import EvaluatorParams
+
+# the evaluator node's defaults, so that `eval` on a run's files reproduces its metrics.json
+NODE = {k: f.default for k, f in EvaluatorParams.model_fields.items()}
 
 EXIT_USAGE = 2
 
@@ -46,29 +50,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--alignment",
         choices=("se3", "sim3", "origin", "none"),
-        default="se3",
-        help="how the estimate is aligned before ATE: Umeyama SE(3) (default), Sim(3) with "
-        "scale, first poses made equal (origin), or none",
+        default=NODE["alignment"],
+        help="how the estimate is aligned before ATE: Umeyama SE(3), Sim(3) with "
+        f"scale, first poses made equal (origin), or none ({NODE['alignment']})",
     )
     p.add_argument(
-        "--rpe-frames", type=int, default=1, metavar="N", help="RPE pair distance [frames] (1)"
+        "--mesh-alignment",
+        choices=("origin", "trajectory", "none"),
+        default=NODE["mesh_alignment"],
+        help="how the mesh is brought into the ground truth's frame: first pose onto first "
+        "ground-truth pose (origin: both maps start at the first camera), the ATE alignment "
+        f"(trajectory), or as is (none) ({NODE['mesh_alignment']}, as the evaluator node)",
     )
     p.add_argument(
-        "--rpe-seconds", type=float, default=1.0, metavar="S", help="RPE pair distance [s] (1.0)"
+        "--rpe-frames",
+        type=int,
+        default=NODE["rpe_delta_frames"],
+        metavar="N",
+        help=f"RPE pair distance [frames] ({NODE['rpe_delta_frames']})",
+    )
+    p.add_argument(
+        "--rpe-seconds",
+        type=float,
+        default=NODE["rpe_delta_s"],
+        metavar="S",
+        help=f"RPE pair distance [s] ({NODE['rpe_delta_s']})",
     )
     p.add_argument(
         "--tolerance",
         type=float,
-        default=0.005,
+        default=NODE["tolerance_m"],
         metavar="M",
-        help="distance for completeness and precision [m] (0.005)",
+        help=f"distance for completeness and precision [m] ({NODE['tolerance_m']})",
     )
     p.add_argument(
         "--samples",
         type=int,
-        default=20000,
+        default=NODE["samples"],
         metavar="N",
-        help="surface points sampled per mesh (20000)",
+        help=f"surface points sampled per mesh ({NODE['samples']})",
     )
     p.add_argument("--json", type=Path, metavar="OUT", help="also write the full report here")
     return p
@@ -104,6 +124,7 @@ def main(argv: list[str]) -> int:
             rpe_delta_s=args.rpe_seconds,
             tolerance_m=args.tolerance,
             samples=args.samples,
+            mesh_alignment_how=args.mesh_alignment,
         )
     except (TumFormatError, FileNotFoundError, ValueError) as exc:
         return _fail(str(exc))

@@ -1,8 +1,9 @@
 """`rvdslam view RUN_DIR`: open a finished run's Rerun recording (the `rerun_viewer` node's file).
 
 Finds `RUN_DIR/viewer.rrd` (or the folder's other `.rrd` files), then starts the `rerun`
-viewer of the installed rerun-sdk on it; `--web` serves the web viewer instead, `--print` and
-`--verify` check the file from the shell (`rerun rrd print` / `rerun rrd verify`).
+viewer of the installed rerun-sdk on it; `--web` serves the web viewer instead (also chosen,
+with a note, on a machine without a display), `--print` and `--verify` check the file from the
+shell (`rerun rrd print` / `rerun rrd verify`).
 Exit 0 done, 2 no recording (or a bad argument), otherwise the viewer's exit code.
 """
 
@@ -20,7 +21,7 @@ import yaml
 
 EXIT_USAGE = 2
 DEFAULT_FILE = "viewer.rrd"  # the rerun_viewer node's default `path` in `save` mode
-# the viewer keeps its usage-data prompt and analytics off when CI is set (DESIGN.md)
+# the viewer keeps its usage-data prompt and analytics off when CI is set
 VIEWER_ENV = {"CI": "1", "RERUN_ANALYTICS": "0"}
 
 
@@ -79,6 +80,14 @@ def find_recordings(target: Path) -> tuple[list[Path], str | None]:
     return [], why
 
 
+def has_display() -> bool:
+    """Whether a native viewer window can open here (an X11 or Wayland display; always on
+    macOS and Windows)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def web_url(host: str, web_port: int, grpc_port: int) -> str:
     """The web viewer's page with the recording's gRPC address in its `url` parameter."""
     source = quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
@@ -132,6 +141,14 @@ def main(argv: list[str]) -> int:
         )
         return EXIT_USAGE
     paths = [str(f) for f in files]
+    if not (args.print or args.verify or args.web or has_display()):
+        print(
+            "rvdslam view: no display here ($DISPLAY and $WAYLAND_DISPLAY are unset), so no "
+            "viewer window can open: serving the web viewer instead (open the address below in "
+            "a browser; --web does this directly)",
+            flush=True,
+        )
+        args.web = True
     if args.print:
         cmd = [exe, "rrd", "print", *(["-" + "v" * args.verbose] if args.verbose else []), *paths]
     elif args.verify:
@@ -141,6 +158,7 @@ def main(argv: list[str]) -> int:
         cmd += ["--port", str(args.grpc_port), *paths]
         print(f"serving the web viewer on {web_url('localhost', args.port, args.grpc_port)}")
         print("(from another machine: this machine's address instead of localhost; Ctrl-C stops)")
+        sys.stdout.flush()
     else:
         cmd = [exe, *paths]
     if not (args.print or args.verify):

@@ -13,7 +13,7 @@ offline evaluation of its files give the same figures. Every report has:
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -119,6 +119,28 @@ def mesh_report(
     return report
 
 
+MeshAlignment = Literal["origin", "trajectory", "none"]
+
+
+def mesh_alignment(
+    how: MeshAlignment,
+    gt: np.ndarray,
+    est: np.ndarray,
+    trajectory: metrics.AlignmentResult | None,
+) -> metrics.AlignmentResult | None:
+    """How a mesh in the estimate's map frame is brought into the ground truth's frame.
+
+    `origin`: the first estimated pose onto the first ground-truth pose (both maps start at
+    the first camera); `trajectory`: the ATE alignment (ill-posed on short arcs); `none`: as is.
+    The evaluator node and `rvdslam eval` both use this, so their mesh figures agree.
+    """
+    if how == "none":
+        return None
+    if how == "origin" and len(gt):
+        return metrics.align(gt[:1], est[:1], "origin")
+    return trajectory
+
+
 def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (N,3) and triangles (M,3) of a mesh file Open3D reads (ply, obj, stl, off, ...)."""
     import open3d as o3d
@@ -144,11 +166,12 @@ def evaluate_files(
     rpe_delta_s: float = 1.0,
     tolerance_m: float = 0.005,
     samples: int = 20000,
+    mesh_alignment_how: MeshAlignment = "origin",
 ) -> dict[str, Any]:
     """Evaluate TUM trajectory files (associated by timestamp) and optionally a mesh.
 
-    With both trajectories, the mesh is moved into the ground truth's frame by the trajectory
-    alignment; without, it is compared as it is.
+    With both trajectories, the mesh is moved into the ground truth's frame as
+    `mesh_alignment_how` says (see `mesh_alignment`); without, it is compared as it is.
     """
     report = empty_report()
     report["inputs"] = {
@@ -159,16 +182,18 @@ def evaluate_files(
         "max_gap_s": max_gap_s,
     }
     al = None
+    gt_assoc = est_assoc = np.zeros((0, 4, 4))
     if gt is not None and est is not None:
         t_gt, P_gt = tum.read_trajectory(gt)
         t_est, P_est = tum.read_trajectory(est)
         i_gt, i_est = metrics.associate(t_gt, t_est, max_gap_s)
         if i_gt.size == 0:
             raise ValueError(f"{est}: no timestamp within {max_gap_s} s of one in {gt}")
+        gt_assoc, est_assoc = P_gt[i_gt], P_est[i_est]
         report, al = trajectory_report(
             t_est[i_est],
-            P_gt[i_gt],
-            P_est[i_est],
+            gt_assoc,
+            est_assoc,
             alignment=alignment,
             rpe_delta_frames=rpe_delta_frames,
             rpe_delta_s=rpe_delta_s,
@@ -182,6 +207,8 @@ def evaluate_files(
     if mesh is not None and gt_mesh is not None:
         v, f = read_mesh(mesh)
         gv, gf = read_mesh(gt_mesh)
+        if gt is not None and est is not None:
+            al = mesh_alignment(mesh_alignment_how, gt_assoc, est_assoc, al)
         mesh_report(v, f, gv, gf, al, tolerance_m, samples, report=report)
     elif mesh is not None or gt_mesh is not None:
         report["notes"].append("reconstruction metrics need both --mesh and --gt-mesh")

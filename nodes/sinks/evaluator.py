@@ -12,7 +12,7 @@ from pydantic import Field
 from rvdslam.nodes.lib import evaluate, metrics
 from rvdslam.nodes.lib.messages import Mesh, Pose
 from rvdslam.runtime.files import write_text_atomic
-from rvdslam.runtime.node import Emitted, Params, Sink
+from rvdslam.runtime.node import Emitted, NodeContext, Params, Sink
 
 
 class EvaluatorParams(Params):
@@ -29,7 +29,7 @@ class EvaluatorParams(Params):
     alignment: Literal["se3", "sim3", "origin", "none"] = Field(
         "se3", description="how the estimate is aligned to ground truth before ATE [-]"
     )
-    mesh_alignment: Literal["origin", "trajectory", "none"] = Field(
+    mesh_alignment: evaluate.MeshAlignment = Field(
         "origin",
         description="how the mesh is brought into the gt frame: first pose onto first gt pose "
         "(both maps start at the first camera), the ATE alignment (ill-posed on short arcs), or as is",
@@ -38,6 +38,14 @@ class EvaluatorParams(Params):
         20000, ge=100, le=2_000_000, description="surface points sampled per mesh [points]"
     )
     path: str = Field("metrics.json", description="file for the final metrics; '' = none")
+
+
+def locate_gt_mesh(ctx: NodeContext, name: str) -> Path:
+    """The run folder first (a source may write the mesh there), else the path as given."""
+    path = ctx.path(name)
+    if not path.exists() and Path(name).exists():
+        path = Path(name)  # e.g. beside a recording
+    return path
 
 
 class Evaluator(Sink):
@@ -69,9 +77,7 @@ class Evaluator(Sink):
         """Read the ground-truth mesh at the end: a source in the same run may write it."""
         if not self.params.gt_mesh or self.gt_mesh is not None:
             return
-        path = self.ctx.path(self.params.gt_mesh)  # the run folder first (a source writes it)
-        if not path.exists() and Path(self.params.gt_mesh).exists():
-            path = Path(self.params.gt_mesh)  # else as given, e.g. beside a recording
+        path = locate_gt_mesh(self.ctx, self.params.gt_mesh)
         if path.exists():
             self.gt_mesh = evaluate.read_mesh(path)
         else:
@@ -163,11 +169,13 @@ class Evaluator(Sink):
         elif self.mesh is None:
             report["notes"].append("no mesh received: reconstruction metrics skipped")
         else:
-            if p.mesh_alignment == "origin" and idx:
-                first = idx[0]
-                alignment = metrics.align(self.gt[first][None], self.est[first][None], "origin")
-            elif p.mesh_alignment == "none":
-                alignment = None
+            first = idx[:1]
+            alignment = evaluate.mesh_alignment(
+                p.mesh_alignment,
+                np.array([self.gt[i] for i in first]).reshape(-1, 4, 4),
+                np.array([self.est[i] for i in first]).reshape(-1, 4, 4),
+                alignment,
+            )
             evaluate.mesh_report(
                 self.mesh.vertices,
                 self.mesh.triangles,
