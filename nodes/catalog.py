@@ -12,6 +12,8 @@ NODES: dict[str, str] = {
     "scenario": "rvdslam.nodes.drivers.scenario:Scenario",
     "tum_reader": "rvdslam.nodes.drivers.tum_reader:TumReader",
     "realsense": "rvdslam.nodes.drivers.realsense:RealSense",
+    "kinect2": "rvdslam.nodes.drivers.kinect2:Kinect2",
+    "azure_kinect": "rvdslam.nodes.drivers.azure_kinect:AzureKinect",
     "recorder": "rvdslam.nodes.sinks.recorder:Recorder",
     "tsdf": "rvdslam.nodes.mappers.tsdf:Tsdf",
     "keyframe_tsdf": "rvdslam.nodes.mappers.keyframe_tsdf:KeyframeTsdf",

@@ -29,14 +29,14 @@ BACKENDS: dict[str, Backend] = {
         "realsense",
         "pyrealsense2",
         "Intel RealSense (D4xx, L515)",
-        "pip install 'rvdslam[realsense]' (the pyrealsense2 wheel of librealsense)",
+        "pip install pyrealsense2 (the project's realsense extra: the wheel of librealsense)",
     ),
     "kinect2": Backend(
         "kinect2",
         "pylibfreenect2",
         "Microsoft Kinect v2",
         "build libfreenect2 (README, section 'Kinect v2'), then "
-        "LIBFREENECT2_INSTALL_PREFIX=<prefix> pip install 'rvdslam[kinect2]'",
+        "LIBFREENECT2_INSTALL_PREFIX=<prefix> pip install pylibfreenect2 (the kinect2 extra)",
     ),
     "azure_kinect": Backend(
         "azure_kinect",

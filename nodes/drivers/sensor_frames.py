@@ -8,9 +8,12 @@ output), and Open3D's Azure Kinect `RGBDImage`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
+
+from rvdslam.nodes.lib import tum
 
 KINECT2_DEPTH_SIZE = (424, 512)  # (height, width) of libfreenect2's depth, IR and registered
 KINECT2_MAX_DEPTH_MM = 65535.0
@@ -100,3 +103,42 @@ def azure_rgbd(color: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.nda
             f"got {depth.shape} {depth.dtype.name}"
         )
     return np.ascontiguousarray(color), np.ascontiguousarray(depth)
+
+
+def kinect2_rgbd(
+    undistorted_mm: np.ndarray,
+    registered_bgrx: np.ndarray | None,
+    ir: np.ndarray | None,
+    params: Kinect2Params,
+) -> dict[str, object]:
+    """The `RGBDFrame` fields of one libfreenect2 frame set after `Registration.apply`.
+
+    Everything is on the undistorted depth grid, so the intrinsics are the IR camera's and
+    there is no distortion left (what the thesis's framework recorded).
+    """
+    return {
+        "depth": kinect2_depth(undistorted_mm),
+        "color": None if registered_bgrx is None else kinect2_color(registered_bgrx),
+        "ir": None if ir is None else kinect2_ir(ir, params),
+        "depth_scale": 1000.0,
+        "fx": params.fx,
+        "fy": params.fy,
+        "cx": params.cx,
+        "cy": params.cy,
+        "distortion": None,
+    }
+
+
+def camera_intrinsics(p: Any) -> tuple[tuple[float, ...], np.ndarray | None]:
+    """fx fy cx cy of params with `fx fy cx cy intrinsics` fields (params over the file) and the
+    file's distortion; a clear error when neither gives all four."""
+    given = [p.fx, p.fy, p.cx, p.cy]
+    values = tum.read_intrinsics(p.intrinsics) if p.intrinsics else None
+    if values is None and any(v is None for v in given):
+        raise ValueError(
+            "Open3D's AzureKinectSensor does not report the calibration: set intrinsics "
+            "(an intrinsics.txt, e.g. from `rvdslam calibrate`) or fx, fy, cx, cy"
+        )
+    K = tuple(float(g if g is not None else values[i]) for i, g in enumerate(given))
+    distortion = values[4:] if values is not None and len(values) > 4 else None
+    return K, distortion
