@@ -20,6 +20,7 @@ from typing import Any
 from rich.console import Console
 
 from rvdslam.runtime.graph import Graph, GraphError, load_graph
+from rvdslam.runtime.package import package_version
 
 EXIT_USAGE = 2
 console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -95,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         "rvdslam COMMAND --help",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"rvdslam {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser(
