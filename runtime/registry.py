@@ -25,6 +25,7 @@ from types import ModuleType
 from rvdslam.runtime.node import Node
 
 PACKAGE = "rvdslam"
+SUBPACKAGES = ("runtime", "nodes")  # the folders of a checkout that are rvdslam.runtime, .nodes
 
 
 class UnknownNodeType(LookupError):
@@ -78,7 +79,7 @@ def _check_import_name(type_name: str, cls: type) -> None:
     Two names would load the file twice, and its message classes would exist twice.
     """
     module = sys.modules[cls.__module__]
-    if cls.__module__.startswith(f"{PACKAGE}.") or module.__file__ is None:
+    if cls.__module__.partition(".")[0] not in SUBPACKAGES or module.__file__ is None:
         return
     try:
         own = importlib.util.find_spec(f"{PACKAGE}.{cls.__module__}")
