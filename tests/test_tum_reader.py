@@ -333,3 +333,46 @@ def test_file_reader_loses_nothing_and_virtual_camera_keeps_the_recorded_rate(tm
     # every frame is either received or counted as dropped, never silently lost
     link = rec["links"]["frames"]
     assert link["received"] + link["dropped"] == 30 and rec["in"] == link["received"]
+
+
+def test_a_tum_benchmark_folder_needs_no_intrinsics_or_scale(tmp_path) -> None:
+    rk = _copy(tmp_path, 4)
+    seq = rk.rename(tmp_path / "rgbd_dataset_freiburg2_desk")
+    (seq / "intrinsics.txt").unlink()
+    (seq / "scale.txt").unlink()
+    r, frames = _read(path=str(seq))
+    f = frames[0]
+    assert (f.fx, f.fy, f.cx, f.cy, f.depth_scale) == (520.9, 521.0, 325.1, 249.7, 5000)
+    assert f.distortion is not None and f.distortion[0] == pytest.approx(0.2312)
+    s = r.summary()
+    assert s["camera"] == "tum_fr2"
+    assert "no scale.txt: depth 5000 units per metre" in s["notes"][0]
+    # a param still wins over the preset
+    assert _read(path=str(seq), fx=600.0, stop=1)[1][0].fx == 600.0
+
+
+def test_camera_presets_by_name_and_the_error_that_lists_them(tmp_path) -> None:
+    rk = _copy(tmp_path, 3)
+    (rk / "intrinsics.txt").unlink()
+    (rk / "scale.txt").unlink()
+    with pytest.raises(RecordingError, match=r"camera: one of tum_fr1, tum_fr2, tum_fr3"):
+        TumReader(path=str(rk))
+    for camera, expected in (
+        ("7scenes", (585.0, 585.0, 320.0, 240.0, 1000)),
+        ("kinect_v2", (366.2, 366.2, 259.7, 202.2, 1000)),
+        ("icl_nuim", (481.2, 480.0, 319.5, 239.5, 5000)),
+        ("tum_fr3", (535.4, 539.2, 320.1, 247.6, 5000)),
+    ):
+        f = _read(path=str(rk), camera=camera, stop=1)[1][0]
+        assert (f.fx, f.fy, f.cx, f.cy, f.depth_scale) == expected, camera
+    with pytest.raises(ValueError, match="camera"):
+        TumReader(path=str(rk), camera="tum_fr4")
+
+
+def test_a_wrong_depth_scale_is_named_on_the_first_frame(tmp_path, caplog) -> None:
+    r, _ = _read(path=str(DATA), depth_scale=100.0, stop=2)  # 10x too far: 10-40 m
+    (note,) = r.summary()["notes"]
+    assert "of the valid depth of frame 0 lies outside 0.15-12 m" in note
+    assert "is depth_scale right (TUM benchmark: 5000" in note
+    assert "depth_scale 100" in caplog.text
+    assert _read(path=str(DATA), stop=2)[0].summary()["notes"] == []  # the right scale: quiet

@@ -15,7 +15,9 @@ bit depth) raises `BadFrameError`, or is skipped and counted with `on_bad_frame:
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -24,11 +26,49 @@ import numpy as np
 from pydantic import Field
 
 from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib.depth_check import range_warning
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.lib.tum import BadFrameError, RecordingError
 from rvdslam.runtime.node import Emitted, Params, Source
 
 __all__ = ["BadFrameError", "RecordingError", "TumReader"]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics, depth units per metre and OpenCV distortion of a known camera or dataset."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_scale: float
+    distortion: tuple[float, ...] = ()
+
+
+# Published calibrations. TUM RGB-D: the colour camera of each Freiburg Kinect (its depth is
+# registered to colour; k1 k2 p1 p2 k3), depth in units of 1/5000 m. Kinect v2: the depth
+# camera at 512x424 as the scenario renders it, mm. 7-Scenes: 585/320/240, mm (what
+# redkitchen-50's intrinsics.txt holds). ICL-NUIM in the TUM layout: 481.2/480.0 about the
+# image centre, 1/5000 m (its fy is given as -480 for a flipped y; images here are upright).
+CAMERAS: dict[str, Camera] = {
+    "tum_fr1": Camera(517.3, 516.5, 318.6, 255.3, 5000, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
+    "tum_fr2": Camera(
+        520.9, 521.0, 325.1, 249.7, 5000, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)
+    ),
+    "tum_fr3": Camera(535.4, 539.2, 320.1, 247.6, 5000),
+    "kinect_v2": Camera(366.2, 366.2, 259.7, 202.2, 1000),
+    "7scenes": Camera(585.0, 585.0, 320.0, 240.0, 1000),
+    "icl_nuim": Camera(481.2, 480.0, 319.5, 239.5, 5000),
+}
+SENSOR_RANGE_M = (0.15, 12.0)  # what RGB-D cameras measure; beyond it the scale is wrong
+TUM_FOLDER = re.compile(r"freiburg([123])", re.I)  # rgbd_dataset_freiburg1_xyz, ...
+
+
+def detect_camera(root: Path) -> str | None:
+    """The preset a folder's name gives away: a TUM RGB-D benchmark sequence (freiburgN)."""
+    m = TUM_FOLDER.search(root.resolve().name)
+    return f"tum_fr{m.group(1)}" if m else None
 
 
 class TumReader(Source):
@@ -64,6 +104,14 @@ class TumReader(Source):
         depth_scale: float | None = Field(
             None, gt=0, description="depth units per metre (over scale.txt)"
         )
+        camera: Literal[
+            "auto", "files", "tum_fr1", "tum_fr2", "tum_fr3", "kinect_v2", "7scenes", "icl_nuim"
+        ] = Field(
+            "auto",
+            description="intrinsics and depth scale: a preset (tum_fr1..3, kinect_v2, 7scenes, "
+            "icl_nuim), the folder's intrinsics.txt/scale.txt (files), or auto: the files, else "
+            "the preset a TUM folder name (freiburgN) gives; fx..depth_scale params win",
+        )
         on_bad_frame: Literal["error", "skip"] = Field(
             "error", description="a bad image: stop with an error, or skip and count it"
         )
@@ -80,8 +128,12 @@ class TumReader(Source):
         rgb = tum.read_index(self.root / "rgb.txt") if p.color else None
         self.depth_index, self.rgb_index = depth, rgb
         self.distortion: np.ndarray | None = None
+        self.notes: list[str] = []
+        self.preset = self._preset()
         self.K = self._intrinsics()
         self.depth_scale = self._scale()
+        for note in self.notes:
+            self.ctx.log.info("%s: note: %s", self.ctx.name, note)
 
         # pair depth with colour
         if rgb is None:
@@ -135,30 +187,59 @@ class TumReader(Source):
                 if rgb is not None:
                     self._exists(rgb, c)
 
+    def _preset(self) -> str | None:
+        """The preset in use: the one asked for, or the one auto finds for a folder without
+        intrinsics.txt; None: the files."""
+        p = self.params
+        if p.camera == "files":
+            return None
+        if p.camera != "auto":
+            return p.camera
+        if (self.root / "intrinsics.txt").is_file():
+            return None
+        found = detect_camera(self.root)
+        if found:
+            self.notes.append(
+                f"{self.root}: no intrinsics.txt; camera {found} from the folder name "
+                f"({'no scale.txt: ' if not (self.root / 'scale.txt').is_file() else ''}"
+                f"depth {CAMERAS[found].depth_scale:g} units per metre, the TUM benchmark's)"
+            )
+        return found
+
     def _intrinsics(self) -> np.ndarray:
         p = self.params
         given = [p.fx, p.fy, p.cx, p.cy]
         path = self.root / "intrinsics.txt"
         if all(v is not None for v in given):
             return np.array(given, dtype=float)
-        if not path.is_file():
+        if self.preset is not None:
+            cam = CAMERAS[self.preset]
+            self.distortion = np.array(cam.distortion) if cam.distortion else None
+            K = [cam.fx, cam.fy, cam.cx, cam.cy]
+        elif not path.is_file():
             missing = [n for n, v in zip(("fx", "fy", "cx", "cy"), given, strict=True) if v is None]
             raise RecordingError(
                 f"{path}: missing, and no params {', '.join(missing)} to replace it "
-                "(set fx, fy, cx, cy)"
+                f"(set fx, fy, cx, cy, or camera: one of {', '.join(CAMERAS)})"
             )
-        values = tum.read_intrinsics(path)
-        if len(values) > 4:  # distortion coefficients after fx fy cx cy (OpenCV order)
-            self.distortion = values[4:]
-        K = values[:4]
+        else:
+            values = tum.read_intrinsics(path)
+            if len(values) > 4:  # distortion coefficients after fx fy cx cy (OpenCV order)
+                self.distortion = values[4:]
+            K = values[:4]
         return np.array([g if g is not None else k for g, k in zip(given, K, strict=True)])
 
     def _scale(self) -> float:
         if self.params.depth_scale is not None:
             return float(self.params.depth_scale)
         path = self.root / "scale.txt"
+        if self.preset is not None and (self.params.camera != "auto" or not path.is_file()):
+            return CAMERAS[self.preset].depth_scale
         if not path.is_file():
-            raise RecordingError(f"{path}: missing, and no depth_scale param to replace it")
+            raise RecordingError(
+                f"{path}: missing, and no depth_scale param to replace it (TUM benchmark "
+                f"folders: 5000, or camera: one of {', '.join(CAMERAS)})"
+            )
         return tum.read_scale(path)
 
     def _exists(self, index: tum.Index, k: int) -> None:
@@ -238,6 +319,13 @@ class TumReader(Source):
                     self.skipped_reasons.append(str(exc))
                 self.ctx.log.warning("skipped frame: %s", exc)
                 continue
+            if self.read == 0:  # a wrong depth scale shows in the first frame already
+                warning = range_warning(frame, *SENSOR_RANGE_M, f"{self.ctx.name} (a depth camera)")
+                if warning:
+                    self.ctx.log.warning(
+                        "%s: depth_scale %g: %s", self.ctx.name, frame.depth_scale, warning
+                    )
+                    self.notes.append(warning)
             self.read += 1
             self.gt_frames += frame.gt_pose is not None
             yield {"frames": frame}
@@ -253,4 +341,6 @@ class TumReader(Source):
             "gt_frames": self.gt_frames,
             "unpaired": self.unpaired,
             "rate_hz": self.rate_hz,
+            "camera": self.preset or "files",
+            "notes": self.notes,
         }

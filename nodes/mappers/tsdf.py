@@ -12,6 +12,7 @@ from typing import Any
 
 from pydantic import Field
 
+from rvdslam.nodes.lib.depth_check import range_warning
 from rvdslam.nodes.lib.messages import Mesh, PointCloud, PosedFrame
 from rvdslam.nodes.lib.tsdf_volume import TsdfVolume, VolumeParams
 from rvdslam.runtime.node import Emitted, Processor
@@ -50,6 +51,10 @@ class Tsdf(Processor):
         if not msg.tracking_ok:
             self.frames_skipped += 1
             return None
+        if self.volume.frames_integrated == 0:  # a wrong scale or range shows in the first frame
+            warning = range_warning(msg, 0.0, self.params.depth_max, f"{self.ctx.name}'s depth_max")
+            if warning:
+                self.ctx.log.warning("%s: %s", self.ctx.name, warning)
         t0 = time.perf_counter()
         self.fuse(msg)
         self.integrate_s += time.perf_counter() - t0
