@@ -1,7 +1,8 @@
-"""Transport: hop latency and throughput of 1 MB frames over the Zenoh bus, in one process and
-across processes, and the runtime's overhead against calling the same nodes in a plain loop.
+"""Transport: hop latency and throughput of RGB-D frames over the Zenoh bus, in one process and
+across processes, against dora-rs on the same frames in the same run (`bench/dora_peer.py`),
+and the runtime's overhead against calling the same nodes in a plain loop.
 
-    python bench/transport.py [--messages N]
+    python -m bench.transport [--messages N] [--no-peer]
 """
 
 from __future__ import annotations
@@ -16,14 +17,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 
 from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.bus import Inlet, Outlet, data_key, free_tcp_endpoint, open_session
 
 MB = 2**20
+H, W = 424, 512  # one Kinect v2 RGB-D frame: depth uint16 + colour RGB = 1,085,440 bytes
 PUBLISHER = r"""
-import sys, time, numpy as np
+import resource, sys, time, numpy as np
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
@@ -32,21 +35,29 @@ out = Outlet(s, key)
 while not out.matched():
     time.sleep(0.01)
 time.sleep(0.2)
-frame = RGBDFrame(depth=np.ones((512, 1024), np.uint16))  # 1 MiB
+frame = RGBDFrame(depth=np.ones((424, 512), np.uint16), color=np.ones((424, 512, 3), np.uint8))
 for i in range(n):
     out.send(frame.replace(seq=i), time.time())
     if period:
         time.sleep(period)
 out.send_eos()
 time.sleep(0.5)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, flush=True)
 s.close()
 """
 
 
-def receive_all(inlet: Inlet, group_wake: threading.Condition, n: int) -> tuple[list[float], float]:
-    """Latencies (receive - send) of `n` messages and the time to take them all."""
-    lat = []
-    t0 = None
+def frame() -> RGBDFrame:
+    return RGBDFrame(depth=np.ones((H, W), np.uint16), color=np.ones((H, W, 3), np.uint8))
+
+
+def receive_all(
+    inlet: Inlet, group_wake: threading.Condition, delay: float = 0.0
+) -> tuple[list[float], list[int], float]:
+    """Latencies (receive - send) and sequence numbers of everything until end of stream."""
+    lat: list[float] = []
+    seqs: list[int] = []
+    t0 = t1 = None
     while True:
         with group_wake:
             item = inlet.pop()
@@ -56,43 +67,109 @@ def receive_all(inlet: Inlet, group_wake: threading.Condition, n: int) -> tuple[
                 group_wake.wait(0.5)
                 continue
         now = time.time()
-        t0 = t0 or now
+        t0, t1 = t0 or now, now
         lat.append(now - item.meta["sent"])
-    return lat, (time.time() - t0) if t0 else 0.0
+        seqs.append(item.msg.seq)
+        if delay:
+            time.sleep(delay)
+    return lat, seqs, (t1 - t0) if t0 else 0.0
 
 
-def hop(cross_process: bool, n: int, period: float) -> tuple[list[float], float]:
+def hop(cross_process: bool, n: int, period: float, delay: float = 0.0) -> dict:
+    """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless)."""
     wake = threading.Condition()
-    key = data_key("bench", "pub", f"frames{int(cross_process)}{period}")
+    key = data_key("bench", "pub", f"frames{int(cross_process)}{period}{delay}")
     if cross_process:
         ep = free_tcp_endpoint()
         session = open_session([ep], [])
         inlet = Inlet(session, key, "lossless", 4, wake)
         pub = subprocess.Popen(
-            [sys.executable, "-c", PUBLISHER, ep, key, str(n), str(period)], cwd=REPO
+            [sys.executable, "-c", PUBLISHER, ep, key, str(n), str(period)],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            text=True,
         )
-        lat, span = receive_all(inlet, wake, n)
-        pub.wait()
+        peak: dict[str, float] = {}
+        stop = threading.Event()
+        watcher = threading.Thread(target=_watch_rss, args=(stop, peak))
+        watcher.start()
+        lat, seqs, span = receive_all(inlet, wake, delay)
+        stop.set()
+        watcher.join()
+        producer_mb = float(pub.communicate()[0].split()[-1])
     else:
         session = open_session([], [])
         inlet = Inlet(session, key, "lossless", 4, wake)
         out = Outlet(session, key)
-        frame = RGBDFrame(depth=np.ones((512, 1024), np.uint16))
+        f = frame()
 
         def send() -> None:
             for i in range(n):
-                out.send(frame.replace(seq=i), time.time())
+                out.send(f.replace(seq=i), time.time())
                 if period:
                     time.sleep(period)
             out.send_eos()
 
         t = threading.Thread(target=send)
         t.start()
-        lat, span = receive_all(inlet, wake, n)
+        lat, seqs, span = receive_all(inlet, wake, delay)
         t.join()
+        peak, producer_mb = {}, float("nan")
     inlet.close()
     session.close()
-    return lat, span
+    return {
+        "lat": lat,
+        "seqs": seqs,
+        "span": span,
+        "rss_mb": peak.get("rss", float("nan")),
+        "producer_rss_mb": producer_mb,
+    }
+
+
+def _watch_rss(stop: threading.Event, peak: dict[str, float]) -> None:
+    me = psutil.Process()
+    while not stop.is_set():
+        peak["rss"] = max(peak.get("rss", 0.0), me.memory_info().rss / MB)
+        time.sleep(0.05)
+
+
+def _lost_and_disorder(seqs: list[int], n: int) -> tuple[int, int]:
+    """Frames that never arrived, and arrivals that went back in sequence."""
+    back = sum(1 for a, b in zip(seqs, seqs[1:], strict=False) if b <= a)
+    return n - len(set(seqs)), back
+
+
+def compare(n: int, warmup: int = 10) -> None:
+    """rvdslam and dora-rs on the same frames, in one run: latency, throughput, losses, memory."""
+    from bench import dora_peer
+
+    def pct(res: dict, q: float) -> float:
+        return float(np.percentile(np.array(res["lat"][warmup:]) * 1000, q))
+
+    ours = hop(True, n, period=1 / 30)
+    peer = dora_peer.run(n, period=1 / 30)
+    for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
+        a, b = pct(ours, q), pct(peer, q)
+        figure(f"hop 1,085,440 B at 30 Hz, 2 processes, p{q}", a, "ms", b / a, "dora-rs", goal)
+        figure(f"  dora-rs 1.1 same frames, p{q}", b, "ms")
+    ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
+    gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
+    figure("throughput, 2 processes", gb[0], "GB/s", gb[0] / gb[1], "dora-rs")
+    figure("  dora-rs throughput", gb[1], "GB/s")
+    for name, res in (("rvdslam", ours), ("dora-rs", peer)):
+        lost, back = _lost_and_disorder(res["seqs"], 4 * n)
+        figure(f"  {name}: flooded frames lost / out of order", lost, "frames", goal="0")
+        figure(f"  {name}: arrivals out of order", back, "")
+    slow = 500
+    ours = hop(True, slow, period=0.0, delay=0.02)
+    peer = dora_peer.run(slow, period=0.0, delay=0.02, queue=slow)  # its lossless setting
+    lost = [_lost_and_disorder(r["seqs"], slow)[0] for r in (ours, peer)]
+    figure("slow consumer (20 ms/frame), frames kept", slow - lost[0], f"of {slow}")
+    figure("  dora-rs frames kept", slow - lost[1], f"of {slow}")
+    figure("slow consumer: consumer peak RSS", ours["rss_mb"], "MB")
+    figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
+    figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
+    figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
 
 
 def overhead(frames: int) -> None:
@@ -163,21 +240,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--messages", type=int, default=300, help="1 MiB messages per measurement")
+    ap.add_argument("--messages", type=int, default=300, help="frames per measurement")
+    ap.add_argument("--no-peer", action="store_true", help="skip dora-rs (installs on first use)")
     ap.add_argument("--frames", type=int, default=600, help="frames for the overhead measurement")
     args = ap.parse_args()
-    for cross, label in ((False, "one process"), (True, "two processes")):
-        lat, _ = hop(cross, args.messages // 2, period=1 / 100)  # paced: latency without queueing
-        ms = np.array(lat) * 1000
-        figure(
-            f"hop latency 1 MiB, {label}, p50",
-            float(np.percentile(ms, 50)),
-            "ms",
-            goal="<= 2 ms" if cross else None,
-        )
-        figure(f"hop latency 1 MiB, {label}, p99", float(np.percentile(ms, 99)), "ms")
-        _, span = hop(cross, args.messages, period=0.0)  # flood: throughput
-        figure(f"throughput 1 MiB, {label}", args.messages * MB / span / 1e9, "GB/s")
+    res = hop(False, args.messages // 2, period=1 / 30)
+    ms = np.array(res["lat"]) * 1000
+    figure("hop 1,085,440 B at 30 Hz, one process, p50", float(np.percentile(ms, 50)), "ms")
+    figure("hop 1,085,440 B at 30 Hz, one process, p99", float(np.percentile(ms, 99)), "ms")
+    if args.no_peer:
+        res = hop(True, args.messages // 2, period=1 / 30)
+        ms = np.array(res["lat"]) * 1000
+        figure("hop 1,085,440 B at 30 Hz, 2 processes, p50", float(np.percentile(ms, 50)), "ms")
+        figure("hop 1,085,440 B at 30 Hz, 2 processes, p99", float(np.percentile(ms, 99)), "ms")
+    else:
+        compare(args.messages // 2)
     overhead(args.frames)
 
 
