@@ -128,6 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate a graph without running it")
     _graph_args(p)
 
+    sub.add_parser("graphs", help="list the shipped graphs (run one by name: rvdslam run NAME)")
+    p = sub.add_parser(
+        "init",
+        help="copy shipped graphs into a folder to edit",
+        description="Copy shipped graphs (default: default) into DIR; the copies run as they "
+        "are (relative input paths fall back to the shipped data).",
+    )
+    p.add_argument("dir", type=Path, help="folder to write into (made if needed)")
+    p.add_argument("names", nargs="*", metavar="GRAPH", help="shipped graph names (default)")
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
+
     p = sub.add_parser("nodes", help="list node types with their ports and params")
     p.add_argument("name", nargs="?", help="show one node type in detail")
 
@@ -190,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     except GraphError as exc:
         report_graph_error(exc)
         return EXIT_USAGE
+    except BrokenPipeError:  # `rvdslam nodes | head`: the reader left, nothing is wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return 141  # 128 + SIGPIPE, as a shell reports a command whose reader went away
 
 
 def report_graph_error(exc: GraphError) -> None:
@@ -200,6 +214,9 @@ def report_graph_error(exc: GraphError) -> None:
 
 
 def _load(args: argparse.Namespace) -> Graph:
+    from rvdslam.runtime.graph_files import resolve_graph_arg
+
+    args.graph = resolve_graph_arg(args.graph)  # a shipped graph by name: `run default`
     graph = load_graph(args.graph, overrides=args.overrides, mode=args.mode, machine=args.machine)
     for note in graph.notes:
         console.print(f"note: {note}", markup=False)
@@ -306,6 +323,26 @@ def _print_outcome(out: Path, code: int) -> None:
     from rvdslam.runtime.results import metrics_table
 
     print(metrics_table(summary), end="", flush=True)  # the headline figures, last on stdout
+
+
+def cmd_graphs(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.graph_files import graphs_table
+
+    print(graphs_table())
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.graph_files import InitError, init_folder
+
+    try:
+        written = init_folder(args.dir, args.names, args.force)
+    except InitError as exc:
+        console.print(f"[red]error:[/] {exc}", markup=True)
+        return EXIT_USAGE
+    for path in written:
+        print(f"wrote {path}; run it: rvdslam run {path}")
+    return 0
 
 
 def cmd_nodes(args: argparse.Namespace) -> int:

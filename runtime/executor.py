@@ -111,6 +111,7 @@ class Executor:
                 mode=g.mode,
                 out_dir=self.opts.out_dir,
                 log=logging.getLogger(f"rvdslam.{spec.name}"),
+                graph_dir=Path(g.file).resolve().parent if g.file != "<graph>" else None,
             )
             try:
                 node = spec.build(ctx)

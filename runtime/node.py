@@ -42,11 +42,27 @@ class NodeContext:
     mode: str = "lossless"
     out_dir: Path = field(default_factory=Path.cwd)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("rvdslam"))
+    graph_dir: Path | None = None  # the graph file's folder (None: a node built in code)
 
     def path(self, relative: str | Path) -> Path:
         """A path for an output file: relative paths land in the run folder."""
         p = Path(relative)
         return p if p.is_absolute() else self.out_dir / p
+
+    def input_path(self, relative: str | Path) -> Path:
+        """A path for an input file, the one rule for every node: a relative path is looked up
+        in the run folder (another node of the run may write it), next to the graph file, then
+        in the installed package's shipped data; the first that exists, else the graph's."""
+        from rvdslam.runtime.package import ROOT  # deferred: the package module is small
+
+        p = Path(relative)
+        if p.is_absolute():
+            return p
+        here = self.graph_dir if self.graph_dir is not None else Path.cwd()
+        for base in (self.out_dir, here, ROOT):
+            if (base / p).exists():
+                return base / p
+        return here / p
 
 
 class Node:

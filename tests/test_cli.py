@@ -1,7 +1,11 @@
-"""The command line: node catalogue, help, endpoints from a hosts file."""
+"""The command line: node catalogue, help, endpoints from a hosts file, graphs by name, the
+one rule for relative paths, a closed pipe."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -9,7 +13,7 @@ import pytest
 from rvdslam.runtime.cli import _endpoints, build_parser, main
 from rvdslam.runtime.graph import load_graph
 from rvdslam.runtime.registry import catalog, resolve
-from tests.conftest import rvdslam
+from tests.conftest import CLI, REPO, read_summary, rvdslam
 
 
 def test_every_builtin_node_loads_and_documents_itself(capsys) -> None:
@@ -55,9 +59,94 @@ def test_hosts_file_gives_this_machine_its_endpoints(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "command",
-    ["run", "check", "nodes", "ctl", "status", "sweep", "scenario", "record", "eval", "view"],
+    [
+        *("run", "check", "nodes", "ctl", "status", "sweep", "scenario", "record", "eval"),
+        *("view", "graphs", "init"),
+    ],
 )
 def test_every_command_has_help(command: str) -> None:
     res = rvdslam(command, "--help", timeout=60)
     assert res.returncode == 0, res.stderr
     assert "usage:" in res.stdout
+
+
+def run_elsewhere(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    """The CLI started from a folder that is not the checkout."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run(
+        [*CLI, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=240
+    )
+
+
+def test_shipped_graphs_by_name_from_any_folder_and_init(tmp_path: Path) -> None:
+    res = run_elsewhere(tmp_path, "graphs")
+    assert res.returncode == 0 and res.stdout.startswith("default ")
+    assert "\nreplay " in res.stdout and "The main job" in res.stdout
+    res = run_elsewhere(tmp_path, "check", "replay")
+    assert res.returncode == 0, res.stderr
+    assert "graph 'replay', 7 nodes" in res.stdout
+    res = run_elsewhere(tmp_path, "init", "mine", "default", "replay")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "mine" / "default.yaml").read_text() == (
+        REPO / "graphs" / "default.yaml"
+    ).read_text()
+    res = run_elsewhere(tmp_path, "init", "mine")
+    assert (
+        res.returncode == 2
+        and "already exist" in res.stderr
+        and "nothing was written" in res.stderr
+    )
+    res = run_elsewhere(tmp_path, "init", "mine", "nope")
+    assert res.returncode == 2 and "no shipped graph 'nope'" in res.stderr
+    # the copy runs as it is: its recording comes from the shipped data
+    out = tmp_path / "run"
+    res = run_elsewhere(
+        tmp_path / "mine", "run", "replay.yaml", "--set", "camera.stop=3", "--out", str(out)
+    )
+    assert res.returncode == 0, res.stderr
+    assert read_summary(out)["nodes"]["camera"]["summary"]["read"] == 3
+
+
+def test_relative_inputs_are_found_next_to_the_graph_from_any_folder(tmp_path: Path) -> None:
+    arc = REPO / "recordings" / "scenario-arc"
+    rec = tmp_path / "study" / "data" / "arc"
+    (rec / "depth").mkdir(parents=True)
+    (rec / "rgb").mkdir()
+    for name in ("intrinsics.txt", "scale.txt", "target.ply"):
+        shutil.copy(arc / name, rec / name)
+    for name in ("depth.txt", "rgb.txt", "groundtruth.txt"):
+        lines = (arc / name).read_text().splitlines(keepends=True)
+        (rec / name).write_text("".join(lines[:7]))  # two comment lines, five entries
+    for kind in ("depth", "rgb"):
+        for line in (rec / f"{kind}.txt").read_text().splitlines()[2:]:
+            shutil.copy(arc / line.split()[1], rec / line.split()[1])
+    graph = tmp_path / "study" / "graph.yaml"
+    graph.write_text(
+        "name: study\nnodes:\n"
+        "  camera: {type: tum_reader, params: {path: data/arc}}\n"
+        "  tracker: {type: ground_truth, inputs: {frames: camera/frames}}\n"
+        "  eval: {type: evaluator, inputs: {poses: tracker/poses},"
+        " params: {gt_mesh: data/arc/target.ply}}\n"
+    )
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    res = run_elsewhere(elsewhere, "run", str(graph), "--out", str(tmp_path / "run"))
+    assert res.returncode == 0, res.stderr
+    s = read_summary(tmp_path / "run")
+    assert s["nodes"]["camera"]["summary"]["path"] == str(rec)
+    assert s["nodes"]["camera"]["summary"]["read"] == 5
+    notes = s["nodes"]["eval"]["summary"]["notes"]
+    assert not [n for n in notes if "does not exist" in n]  # the gt mesh was found
+
+
+def test_a_closed_pipe_is_no_traceback(tmp_path: Path) -> None:
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader has gone before anything is written: EPIPE
+    try:
+        res = subprocess.run(
+            [*CLI, "graphs"], cwd=REPO, stdout=write_end, stderr=subprocess.PIPE, text=True
+        )
+    finally:
+        os.close(write_end)
+    assert "Traceback" not in res.stderr and "BrokenPipeError" not in res.stderr, res.stderr
+    assert res.returncode == 141

@@ -81,7 +81,8 @@ class TumReader(Source):
     class Params(Params):
         path: str = Field(
             "recordings/scenario-arc",
-            description="recording folder (relative: to the working dir, else the project's)",
+            description="recording folder (relative: the run folder, the graph's folder, then "
+            "the shipped data)",
         )
         mode: Literal["file_reader", "virtual_camera"] = Field(
             "file_reader", description="file_reader: unpaced; virtual_camera: recorded rate"
@@ -118,10 +119,7 @@ class TumReader(Source):
 
     def setup(self) -> None:
         p = self.params
-        self.root = Path(p.path)
-        shipped = Path(__file__).resolve().parents[2] / p.path  # e.g. recordings/scenario-arc
-        if not self.root.is_dir() and not self.root.is_absolute() and shipped.is_dir():
-            self.root = shipped
+        self.root = self.ctx.input_path(p.path)  # run folder, graph's folder, shipped data
         if not self.root.is_dir():
             raise RecordingError(f"{self.root}: recording folder not found")
         depth = tum.read_index(self.root / "depth.txt")

@@ -18,8 +18,8 @@ from rvdslam.runtime.node import Emitted, NodeContext, Params, Sink
 class EvaluatorParams(Params):
     gt_mesh: str = Field(
         "",
-        description="ground-truth mesh in the gt poses' frame: in the run folder (a source may"
-        " write it) or as given; '' = none",
+        description="ground-truth mesh in the gt poses' frame: relative, the run folder (a "
+        "source may write it), the graph's folder, then the shipped data; '' = none",
     )
     tolerance_m: float = Field(
         0.005, gt=0, le=1.0, description="distance for completeness and precision [m]"
@@ -41,11 +41,9 @@ class EvaluatorParams(Params):
 
 
 def locate_gt_mesh(ctx: NodeContext, name: str) -> Path:
-    """The run folder first (a source may write the mesh there), else the path as given."""
-    path = ctx.path(name)
-    if not path.exists() and Path(name).exists():
-        path = Path(name)  # e.g. beside a recording
-    return path
+    """The run folder first (a source may write the mesh there), then beside the graph file,
+    then the shipped data (`NodeContext.input_path`)."""
+    return ctx.input_path(name)
 
 
 class Evaluator(Sink):
