@@ -24,6 +24,7 @@ SUITE = [  # (script, what it measures, issue)
     ("viewer", "pipeline rate with and without the viewer", "viewer"),
     ("model_tracker", "frame-to-model tracking against Open3D's dense SLAM", "model tracking"),
     ("pose_graph", "drift with and without loop closure", "drift reduction"),
+    ("targets", "every tracker +- pose graph on every library target", "generalisation"),
 ]
 
 

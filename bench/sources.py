@@ -1,6 +1,6 @@
 """Frames per second of the sources: tum_reader from disk, scenario rendering at 512x424.
 
-    .venv/bin/python bench/sources.py [--frames 60] [--repeat 2]
+    .venv/bin/python bench/sources.py [--frames 60] [--repeat 2] [--targets]
 
 One line per figure: `name value unit [ratio vs peer]`. The render rate is also given as a
 ratio to the raw `RaycastingScene.cast_rays` call on the same rays and scene (the floor any
@@ -53,6 +53,26 @@ def render_fps(frames: int, noise: bool) -> tuple[float, float]:
     return frames / ours, frames / raw
 
 
+def target_fps(frames: int) -> dict[str, float]:
+    """Scenario frames per second (with noise, tumbling at 10 deg/s) of every library target,
+    rendered round-robin frame by frame so all see the same machine load."""
+    from rvdslam.nodes.scene.targets import TARGET_NAMES
+
+    sources = {
+        n: Scenario(target=n, motion="tumble", spin_rate_dps=10.0, frames=frames)
+        for n in TARGET_NAMES
+    }
+    busy = dict.fromkeys(sources, 0.0)
+    for s in sources.values():
+        s.frame(0)  # warm-up
+    for i in range(frames):
+        for n, s in sources.items():
+            t0 = time.perf_counter()
+            s.frame(i)
+            busy[n] += time.perf_counter() - t0
+    return {n: frames / b for n, b in busy.items()}
+
+
 def window_cast_fps(frames: int) -> tuple[float, int]:
     """The cast the renderer really makes: the target alone, rays of its projected box."""
     import numpy as np
@@ -78,6 +98,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames to render per figure")
     ap.add_argument("--repeat", type=int, default=2, help="passes over each recording (best)")
+    ap.add_argument("--targets", action="store_true", help="also every library target's rate")
     args = ap.parse_args()
     for name, path in (("redkitchen50", REDKITCHEN), ("scenario_arc", SHIPPED)):
         if path.is_dir():
@@ -95,6 +116,10 @@ def main() -> None:
         f"raycast_target_window_fps {win:.1f} Hz {win / raw:.2f}x raw cast_rays "
         f"({n_rays} rays: the per-frame cast the renderer makes)"
     )
+    if args.targets:
+        rates = target_fps(args.frames)
+        for name, fps in rates.items():
+            print(f"scenario_render_{name}_tumble_fps {fps:.1f} Hz {fps / rates['geo']:.2f}x geo")
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ class Scenario(Source):
             "spin", description="spin: constant about body z | tumble: torque-free, nutating"
         )
         spin_rate_dps: float = Field(
-            2.0, ge=-90, le=90, description="spin rate about z (tumble: initial |w|) [deg/s]"
+            2.0, ge=-180, le=180, description="spin rate about z (tumble: initial |w|) [deg/s]"
         )
         tumble_axis: tuple[float, float, float] = Field(
             (0.25, 0.15, 1.0), description="tumble: initial angular velocity direction, body"

@@ -1,14 +1,15 @@
 """A near-featureless sphere (`target: sphere`): the hard case of the library.
 
 A white sphere 0.6 m across with one feature, a 9 cm launch-adapter stub on its equator.
-What depth can observe: the sphere's centre, so translation (here the centre is fixed in the
-camera frame: the camera's gt motion is pure rotation about it). What it cannot: rotation about
-any axis through the centre leaves a sphere's surface where it is, so without the stub the
-attitude is unobservable and a depth-only tracker can only report "no rotation"; with the stub,
-rotation is observable only while the stub is in view (roughly half of each revolution about
-an axis in the image plane, and while it is not behind the sphere). Colour helps no more: the
-paint is uniform and the shading follows the fixed light, not the body. Body frame: z the
-nominal spin axis, the stub on +x, origin at the centre.
+What depth can observe: where the centre is relative to the camera - 3 of the 6 degrees of
+freedom. What it cannot: rotation about any axis through the centre leaves a sphere's surface
+where it is, and in the map (body) frame that rotation also carries the camera round the
+target on a sphere of its distance, so the camera's position on that sphere is lost with the
+attitude. A depth-only tracker can only report "no rotation" on the bare sphere (its ATE then
+grows with the arc turned); with the stub the rotation is observable while the stub is in view
+(roughly half of each turn). Colour helps no more: the paint is uniform and the shading follows
+the fixed light, not the body. Body frame: z the nominal spin axis, the stub on +x, origin at
+the centre.
 """
 
 from __future__ import annotations
