@@ -11,10 +11,13 @@ import contextlib
 import threading
 import time
 import traceback
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
+
+import numpy as np
 
 from rvdslam.runtime.bus import InletGroup, Outlet
 from rvdslam.runtime.node import Emitted, Node, Source, iter_emitted
@@ -41,6 +44,7 @@ class Counters:
     busy_s: float = 0.0
     latency_s: float | None = None  # last message: now - capture time at the source
     latency_max_s: float = 0.0
+    latencies_s: array = field(default_factory=lambda: array("d"))  # every message's, 8 B each
     started: float | None = None
     ended: float | None = None
     first_at: float | None = None  # wall time the first message was handled
@@ -52,6 +56,15 @@ class Counters:
             return 0.0
         span = (self.ended or time.time()) - self.started
         return self.processed / span if span > 0 else 0.0
+
+
+def latency_percentiles_ms(latencies_s: array) -> dict[str, float | None]:
+    """p50 and p99 of capture-to-output latency over the whole run (None before the first)."""
+    if not latencies_s:
+        return {"latency_p50_ms": None, "latency_p99_ms": None}
+    snapshot = latencies_s[:]  # a copy: the node's thread may append while this runs
+    p50, p99 = np.percentile(np.frombuffer(snapshot, dtype=np.float64), [50, 99]) * 1000
+    return {"latency_p50_ms": round(float(p50), 2), "latency_p99_ms": round(float(p99), 2)}
 
 
 class NodeRunner:
@@ -223,6 +236,7 @@ class NodeRunner:
                 lat = time.time() - self._capture
                 self.counters.latency_s = lat
                 self.counters.latency_max_s = max(self.counters.latency_max_s, lat)
+                self.counters.latencies_s.append(lat)
 
     def _count(self) -> None:
         c = self.counters
@@ -271,6 +285,7 @@ class NodeRunner:
             "drops": sum(i.stats.dropped for i in self.inlets.inlets.values()),
             "latency_ms": None if c.latency_s is None else round(c.latency_s * 1000, 2),
             "latency_max_ms": round(c.latency_max_s * 1000, 2),
+            **latency_percentiles_ms(c.latencies_s),
             "busy_s": round(c.busy_s, 4),
             "first_at": c.first_at,
             "last_at": c.last_at,

@@ -45,3 +45,13 @@ def test_status_table_and_telemetry_input(tmp_path: Path) -> None:
     cam_out = [o for n, _, o in seen if n == "cam"]
     assert cam_out == sorted(cam_out) and cam_out[-1] > 0  # counters advance
     assert read_summary(out)["nodes"]["watcher"]["links"]["status"]["received"] == len(seen)
+
+
+def test_summary_reports_latency_percentiles(tmp_path: Path) -> None:
+    """Every node that handled a captured frame reports p50 and p99 of its latency."""
+    out = tmp_path / "run"
+    res = rvdslam("run", str(write_graph(tmp_path, GRAPH)), "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    sink = read_summary(out)["nodes"]["sink"]
+    assert sink["in"] > 0
+    assert 0 < sink["latency_p50_ms"] <= sink["latency_p99_ms"] <= sink["latency_max_ms"]
