@@ -57,7 +57,7 @@ def test_without_libk4a_nodes_and_check_say_what_to_install(tmp_path):
         "nodes:\n  cam: {type: azure_kinect, params: {fx: 600, fy: 600, cx: 640, cy: 360}}\n"
         "  rec: {type: recorder, inputs: {frames: cam/frames}}\n",
     )
-    for args in (("nodes", "azure_kinect"), ("check", str(graph))):
+    for args in (("check", str(graph)),):  # `nodes` and `run` take the same path: test_kinect2
         r = rvdslam(*args)
         out = r.stdout + r.stderr
         assert r.returncode == 2, (args, out)

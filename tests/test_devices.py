@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from rvdslam.nodes.commands import devices
 from rvdslam.nodes.drivers import backends
 from tests.conftest import rvdslam
 
@@ -19,12 +20,12 @@ def test_devices_reports_every_kind_and_each_missing_backend():
         assert "install" in message or "build" in message
 
 
-def test_asking_for_a_missing_backend_is_a_usage_error():
+def test_asking_for_a_missing_backend_is_a_usage_error(capsys):
     missing = backends.missing()
     if not missing:
         return  # every backend is installed here: nothing to refuse
     kind = next(iter(missing))
-    r = rvdslam("devices", "--kind", kind)
-    assert r.returncode == 2 and "backend missing" in r.stdout and "Traceback" not in r.stderr
-    r = rvdslam("devices", "--kind", "realsense")
-    assert r.returncode == 0 and "Intel RealSense" in r.stdout
+    assert devices.main(["--kind", kind]) == 2
+    assert f"{kind}: backend missing" in capsys.readouterr().out
+    assert devices.main(["--kind", "realsense"]) == 0
+    assert "Intel RealSense" in capsys.readouterr().out
