@@ -23,8 +23,10 @@ from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
 from rvdslam.nodes.lib import camera, metrics, se3, tum
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.base import Tracker
+from rvdslam.nodes.trackers.difodo import Difodo
 from rvdslam.nodes.trackers.ground_truth import GroundTruth
 from rvdslam.nodes.trackers.kiss_icp import KissIcp
+from rvdslam.nodes.trackers.model_tracker import ModelTracker
 from rvdslam.nodes.trackers.rgbd_odometry import RgbdOdometry
 from rvdslam.runtime.node import NodeContext
 
@@ -75,6 +77,17 @@ def arc() -> list[RGBDFrame]:
         keep[100:381, 40:451] = True
         f.depth = np.where(keep & (f.depth <= 2300), f.depth, 0).astype(np.uint16)
     return frames
+
+
+def run_any(tracker: Tracker, frames: list[RGBDFrame]) -> list[Pose]:
+    """Poses of any tracker, the model tracker's extra outputs (meshes) ignored."""
+    poses = []
+    for f in frames:
+        out = tracker.process("frames", f)
+        poses += [
+            msg for port, msg in (out if isinstance(out, list) else out.items()) if port == "poses"
+        ]
+    return poses
 
 
 def run(tracker: Tracker, frames: list[RGBDFrame]) -> list[Pose]:
@@ -359,3 +372,20 @@ def test_kiss_icp_is_upstream_register_frame(kitchen: list[RGBDFrame]) -> None:
         )
         upstream.register_frame(points, np.zeros(len(points)))
         np.testing.assert_allclose(pose.T, upstream.last_pose, atol=1e-9)
+
+
+REPEATABLE = {
+    "kiss_icp": KissIcp,
+    "rgbd_odometry": RgbdOdometry,
+    "difodo": Difodo,
+    "model_tracker_icp": partial(ModelTracker, method="icp"),
+    "model_tracker_difodo": ModelTracker,
+}
+
+
+@pytest.mark.parametrize("name", list(REPEATABLE))
+def test_identical_runs_give_identical_trajectories(arc: list[RGBDFrame], name: str) -> None:
+    """The same frames and params give the same poses, bit for bit (issue 12: model_tracker
+    icp ended 0.245 m and 1.345 m ATE on two identical runs; Open3D's threaded sums)."""
+    first, second = (run_any(REPEATABLE[name](), arc[:16]) for _ in range(2))
+    np.testing.assert_array_equal([p.T for p in first], [p.T for p in second])

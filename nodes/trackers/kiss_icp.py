@@ -33,7 +33,12 @@ class KissIcpParams(TrackerParams):
     convergence_criterion: float = Field(
         1e-4, gt=0, description="ICP stops when the update is smaller than this [m, rad]"
     )
-    max_num_threads: int = Field(0, ge=0, description="ICP threads (0: all cores)")
+    # One thread: KISS-ICP's parallel sums differ by ~1e-15 m between identical runs on two
+    # threads (60 scenario frames), a seed for chaotic divergence over a revolution; one
+    # thread is bit for bit repeatable at about 20% more time per frame (measured here).
+    max_num_threads: int = Field(
+        1, ge=0, description="ICP threads (0: all cores; 1: bit-for-bit repeatable)"
+    )
     stride: int = Field(2, ge=1, description="back-project every stride-th pixel [px]")
     min_points: int = Field(
         200, ge=1, description="tracking lost when fewer points are left after voxelising"

@@ -36,6 +36,7 @@ import open3d.core as o3c
 from pydantic import Field
 
 from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.serial import open3d_serial
 from rvdslam.nodes.lib.tsdf_volume import Intrinsics, Raycast, TsdfVolume, VolumeParams
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
 from rvdslam.nodes.trackers.difodo import Difodo
@@ -336,7 +337,8 @@ class ModelTracker(Tracker):
 
     # --- the node ---------------------------------------------------------------------------
     def process(self, port: str, msg: RGBDFrame) -> Emitted:
-        out: list[tuple[str, Any]] = list(super().process(port, msg).items())
+        with open3d_serial():  # bit-for-bit repeatable (see `serial`)
+            out: list[tuple[str, Any]] = list(super().process(port, msg).items())
         every = self.params.mesh_every_frames
         if every and self._since_mesh >= every:
             out.append(("mesh", self._mesh()))

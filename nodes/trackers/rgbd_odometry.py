@@ -11,6 +11,7 @@ from pydantic import Field
 
 from rvdslam.nodes.lib import se3
 from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.nodes.lib.serial import open3d_serial
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
 
 _odometry = o3d.t.pipelines.odometry
@@ -111,17 +112,18 @@ class RgbdOdometry(Tracker):
                 self._warned_no_color = True
             method = "PointToPlane"
         try:
-            result = _odometry.rgbd_odometry_multi_scale(
-                image,
-                self.ref,
-                o3d.core.Tensor(frame.K, o3d.core.float64),
-                o3d.core.Tensor(guess, o3d.core.float64),
-                float(frame.depth_scale),
-                self.params.depth_max,
-                self.criteria,
-                getattr(_odometry.Method, method),
-                self.loss,
-            )
+            with open3d_serial():  # bit-for-bit repeatable sums (see `serial`)
+                result = _odometry.rgbd_odometry_multi_scale(
+                    image,
+                    self.ref,
+                    o3d.core.Tensor(frame.K, o3d.core.float64),
+                    o3d.core.Tensor(guess, o3d.core.float64),
+                    float(frame.depth_scale),
+                    self.params.depth_max,
+                    self.criteria,
+                    getattr(_odometry.Method, method),
+                    self.loss,
+                )
         except RuntimeError:  # degenerate system (too few correspondences)
             return Motion(None, quality=0.0, pending=_Aligned(image))
         # Open3D's fitness counts correspondences over all pixels: relate it to valid ones.
