@@ -2,15 +2,16 @@
 
 A graph is a dict of named nodes, each with a `type`, `params`, `inputs` wired as
 ``port: node/port`` (or ``{from: node/port, queue: N, mode: realtime}``), and optional
-`machine`, `process` and `compress`. Every problem found becomes a `GraphIssue` naming the
-file, node, field and (where YAML gives it) the line, with a suggestion; all of them are
-reported together and nothing starts.
+`machine`, `process` and `compress`. `graph_schema` checks what is written where; this module
+checks what needs the node classes: types, params, ports, port types, machines, cycles. Every
+problem found becomes a `GraphIssue` naming the file, node, field and line, with a
+suggestion; all of them are reported together and nothing starts.
 """
 
 from __future__ import annotations
 
 import copy
-import re
+import graphlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,61 +21,28 @@ from pydantic import ValidationError
 
 from rvdslam.runtime import yamlfile
 from rvdslam.runtime.codec import COMPRESSIONS
+from rvdslam.runtime.graph_schema import (
+    MODES,
+    NAME,
+    NAME_RULE,
+    GraphError,
+    GraphFile,
+    GraphIssue,
+    InputEntry,
+    Lines,
+    MachineEntry,
+    NodeEntry,
+    parse_graph,
+    parse_node,
+)
 from rvdslam.runtime.messages import Status, is_compatible
 from rvdslam.runtime.node import Node, Params, Source
+from rvdslam.runtime.nodeinfo import param_hint
 from rvdslam.runtime.registry import UnknownNodeType, resolve, suggest
 
-MODES = ("lossless", "realtime")
-GRAPH_KEYS = ("name", "description", "mode", "queue", "machines", "plugins", "nodes")
-MACHINE_KEYS = ("listen", "control")
-NODE_KEYS = ("type", "params", "inputs", "machine", "process", "compress")
-INPUT_KEYS = ("from", "queue", "mode")
+__all__ = ["MODES", "TELEMETRY", "Graph", "GraphError", "GraphIssue", "load_graph", "validate"]
 TELEMETRY = "@telemetry"  # an input wired here receives every node's Status, about once a second
 DEFAULT_QUEUE = 4  # lossless; a realtime input keeps only the newest message
-# node and graph names become key expressions and folder names: a word, at most 64 characters
-NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]{0,63}")
-NAME_RULE = "letters, digits, _ and - (not first), at most 64 characters"
-ENDPOINT = re.compile(
-    r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.-]*):(\d{1,5})(#[^\s]*)?"
-)
-ENDPOINT_RULE = "PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls or quic, e.g. tcp/192.0.2.10:7447"
-
-
-def endpoint_problem(endpoint: object) -> str | None:
-    """Why `endpoint` is not a Zenoh endpoint rvdslam accepts, or None if it is one."""
-    if not isinstance(endpoint, str):
-        return f"expected an endpoint string, got {endpoint!r}"
-    m = ENDPOINT.fullmatch(endpoint)
-    if m is None:
-        return f"malformed endpoint {endpoint!r}"
-    if int(m.group(3)) > 65535:
-        return f"port {m.group(3)} of {endpoint!r} is over 65535"
-    return None
-
-
-@dataclass
-class GraphIssue:
-    """One problem in a graph file."""
-
-    message: str
-    node: str | None = None
-    field: str | None = None
-    line: int | None = None
-    hint: str | None = None
-
-    def format(self, file: str) -> str:
-        where = file + (f":{self.line}" if self.line else "")
-        what = ".".join(p for p in (self.node, self.field) if p)
-        text = f"{where}: " + (f"{what}: " if what else "") + self.message
-        return text + (f" ({self.hint})" if self.hint else "")
-
-
-class GraphError(Exception):
-    """A graph that must not run; `issues` says why, each naming file, node and field."""
-
-    def __init__(self, file: str, issues: list[GraphIssue]) -> None:
-        self.file, self.issues = file, issues
-        super().__init__("\n".join(i.format(file) for i in issues))
 
 
 @dataclass
@@ -175,14 +143,8 @@ def _read(file: str) -> str:
     try:
         size = Path(file).stat().st_size
         if size > yamlfile.MAX_BYTES:
-            raise GraphError(
-                file,
-                [
-                    GraphIssue(
-                        f"refused: file is {size:,} bytes; the limit is {yamlfile.MAX_BYTES:,}"
-                    )
-                ],
-            )
+            message = f"refused: file is {size:,} bytes; the limit is {yamlfile.MAX_BYTES:,}"
+            raise GraphError(file, [GraphIssue(message)])
         return Path(file).read_text()
     except (OSError, UnicodeDecodeError) as exc:
         why = exc.strerror if isinstance(exc, OSError) else "not a UTF-8 text file"
@@ -208,17 +170,12 @@ def load_graph(
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
-        raise GraphError(
-            file,
-            [
-                GraphIssue(
-                    f"YAML syntax error: {problem}",
-                    line=mark.line + 1 if mark else None,
-                    hint=f"column {mark.column + 1}" if mark else None,
-                )
-            ],
-        ) from exc
-    default_name = Path(file).stem if path is not None else "graph"
+        issue = GraphIssue(
+            f"YAML syntax error: {problem}",
+            line=mark.line + 1 if mark else None,
+            hint=f"column {mark.column + 1}" if mark else None,
+        )
+        raise GraphError(file, [issue]) from exc
     return validate(
         raw,
         file=file,
@@ -227,7 +184,7 @@ def load_graph(
         overrides=overrides,
         mode=mode,
         machine=machine,
-        default_name=default_name,
+        default_name=Path(file).stem if path is not None else "graph",
         folder=Path(file).resolve().parent if path is not None else None,
     )
 
@@ -236,7 +193,7 @@ def validate(
     raw: Any,
     *,
     file: str = "<graph>",
-    lines: dict[tuple[str, ...], int] | None = None,
+    lines: Lines | None = None,
     duplicates: list[tuple[tuple[str, ...], int]] = (),
     overrides: list[str] = (),
     mode: str | None = None,
@@ -245,19 +202,20 @@ def validate(
     folder: Path | None = None,
 ) -> Graph:
     """Validate a graph given as plain data (see `load_graph`); `folder` holds its plug-ins."""
-    return _Validator(file, lines or {}, list(duplicates), folder).run(
-        raw, list(overrides), mode, machine, default_name
-    )
+    checker = _Validator(file, lines or {}, list(duplicates), folder)
+    return checker.run(raw, list(overrides), mode, machine, default_name)
+
+
+@dataclass
+class _Overrides:
+    """What `--set` changed, kept beside the user's data (never written into it)."""
+
+    types: set[str] = field(default_factory=set)  # nodes whose type was set
+    params: dict[str, set[str]] = field(default_factory=dict)  # node -> params set
 
 
 class _Validator:
-    def __init__(
-        self,
-        file: str,
-        lines: dict[tuple[str, ...], int],
-        duplicates: list,
-        folder: Path | None,
-    ) -> None:
+    def __init__(self, file: str, lines: Lines, duplicates: list, folder: Path | None) -> None:
         self.file, self.lines, self.issues = file, lines, []
         self.notes: list[str] = []
         self.folder = folder
@@ -296,137 +254,71 @@ class _Validator:
 
     # ----------------------------------------------------------------------------------
     def run(
-        self,
-        raw: Any,
-        overrides: list[str],
-        mode: str | None,
-        machine: str | None,
-        default_name: str,
+        self, raw: Any, overrides: list[str], mode: str | None, machine: str | None, name: str
     ) -> Graph:
-        if not isinstance(raw, dict):
-            self.add(
-                "a graph file must be a mapping with a `nodes:` section",
-                hint="see graphs/default.yaml",
-            )
-            self.fail_if_any()
-        raw = copy.deepcopy(raw)
-        if "grid" in raw and "nodes" not in raw:
-            self.add(
-                "this is a sweep file, not a graph", hint=f"run it with `rvdslam sweep {self.file}`"
-            )
-            self.fail_if_any()
-        for key in raw:
-            if key not in GRAPH_KEYS:
-                close = suggest(str(key), GRAPH_KEYS)
-                self.add(
-                    f"unknown top-level key {key!r}",
-                    path=(str(key),),
-                    hint=f"did you mean {close!r}?"
-                    if close
-                    else f"valid keys: {', '.join(GRAPH_KEYS)}",
-                )
-        nodes_raw = raw.get("nodes")
-        if not isinstance(nodes_raw, dict) or not nodes_raw:
-            self.add(
-                "the graph has no nodes",
-                fld="nodes",
-                path=("nodes",),
-                hint="add a `nodes:` mapping of name -> {type: ...}",
-            )
-            self.fail_if_any()
-        type_overridden = self._apply_overrides(nodes_raw, overrides)
-        graph_mode = mode or raw.get("mode", "lossless")
-        if graph_mode not in MODES:
-            self.add(
-                f"unknown mode {graph_mode!r}",
-                fld="mode",
-                path=("mode",),
-                hint=f"use one of {', '.join(MODES)}",
-            )
-        queue = raw.get("queue")  # None: per mode (lossless 4, realtime 1 = newest only)
-        if queue is not None and (
-            not isinstance(queue, int) or isinstance(queue, bool) or queue < 1
-        ):
-            self.add(
-                f"queue must be a whole number >= 1, got {queue!r}", fld="queue", path=("queue",)
-            )
-            queue = None
-        machines = self._machines(raw.get("machines") or {})
-        self._plugins(raw.get("plugins") or [])
+        top = self._top(raw)
+        entries = copy.deepcopy(top.nodes)  # --set edits this copy, never the caller's data
+        changed = self._apply_overrides(entries, overrides)
+        self._plugins(top.plugins)
         specs: dict[str, NodeSpec] = {}
-        for name, entry in nodes_raw.items():
-            spec = self._node(str(name), entry, machines, name in type_overridden)
-            if spec is not None:
-                specs[spec.name] = spec
-        name = raw.get("name", default_name)
-        if not isinstance(name, str) or not NAME.fullmatch(name):
-            self.add(
-                f"graph name {name!r} is not allowed",
-                fld="name",
-                path=("name",),
-                hint=f"it names the run folder: use {NAME_RULE}",
-            )
+        parsed: dict[str, NodeEntry] = {}
+        for node, raw_entry in entries.items():
+            spec, entry = self._node(str(node), raw_entry, top.machines, changed)
+            if spec is not None and entry is not None:
+                specs[spec.name], parsed[spec.name] = spec, entry
+        name = top.name or name
+        if not NAME.fullmatch(name):
+            hint = f"it names the run folder: use {NAME_RULE}"
+            self.add(f"graph name {name!r} is not allowed", fld="name", path=("name",), hint=hint)
         self.fail_if_any()
-        self._wire(specs, graph_mode if graph_mode in MODES else "lossless", queue)
+        self._wire(specs, parsed, mode or top.mode, top.queue)
         self._check_cycles(specs)
-        graph = Graph(name, graph_mode, specs, machines, self.file, self.notes, self.plugin_dirs)
+        machines = {m: e.model_dump(exclude_none=True) for m, e in top.machines.items()}
+        graph = Graph(name, mode or top.mode, specs, machines, self.file, self.notes)
+        graph.plugin_dirs = self.plugin_dirs
         if machine is not None and machine not in graph.machine_names():
-            known = graph.machine_names()
-            close = suggest(machine, known)
-            self.add(
-                f"unknown machine {machine!r} given on the command line",
-                hint=(f"did you mean {close!r}? " if close else "")
-                + (
-                    f"machines in this graph: {', '.join(known)}"
-                    if known
-                    else "no node of this graph has a `machine:`"
-                ),
-            )
+            self._unknown_machine(machine, graph.machine_names())
         self.fail_if_any()
         return graph
 
-    def _machines(self, raw: Any) -> dict[str, dict[str, Any]]:
-        """`machines:` as name -> {listen, control}, every endpoint checked."""
+    def _top(self, raw: Any) -> GraphFile:
+        """The file's top level, checked; raises GraphError with every issue found."""
         if not isinstance(raw, dict):
-            self.add(
-                "machines must map a machine name to its endpoints",
-                fld="machines",
-                path=("machines",),
-            )
-            return {}
-        for name, entry in raw.items():
-            path = ("machines", str(name))
-            if not isinstance(entry, dict):
-                self.add("a machine must be a mapping {listen: ..., control: ...}", path=path)
-                continue
-            for key, value in entry.items():
-                if key not in MACHINE_KEYS:
-                    self.add(
-                        f"unknown machine key {key!r}",
-                        fld=f"machines.{name}",
-                        path=(*path, str(key)),
-                        hint=f"valid keys: {', '.join(MACHINE_KEYS)}",
-                    )
-                    continue
-                for endpoint in value if isinstance(value, list) else [value]:
-                    if problem := endpoint_problem(endpoint):
-                        self.add(
-                            problem,
-                            fld=f"machines.{name}.{key}",
-                            path=(*path, str(key)),
-                            hint=ENDPOINT_RULE,
-                        )
-        return raw
+            hint = "see graphs/default.yaml"
+            self.add("a graph file must be a mapping with a `nodes:` section", hint=hint)
+            self.fail_if_any()
+        if "grid" in raw and "nodes" not in raw:
+            hint = f"run it with `rvdslam sweep {self.file}`"
+            self.add("this is a sweep file, not a graph", hint=hint)
+            self.fail_if_any()
+        top, issues = parse_graph(raw, self.lines)
+        self.issues += issues
+        if top is not None and not top.nodes:
+            hint = "add a `nodes:` mapping of name -> {type: ...}"
+            self.add("the graph has no nodes", fld="nodes", path=("nodes",), hint=hint)
+        self.fail_if_any()
+        assert top is not None
+        return top
 
-    def _plugins(self, raw: Any) -> None:
+    def _unknown_machine(self, machine: str, known: list[str]) -> None:
+        close = suggest(machine, known)
+        self.add(
+            f"unknown machine {machine!r} given on the command line",
+            hint=(f"did you mean {close!r}? " if close else "")
+            + (
+                f"machines in this graph: {', '.join(known)}"
+                if known
+                else "no node of this graph has a `machine:`"
+            ),
+        )
+
+    def _plugins(self, entries: list[str]) -> None:
         """`plugins:` folders (relative to the graph's folder) that `module:Class` types use."""
-        if not isinstance(raw, list):
-            raw = [raw]
-        for entry in raw:
-            folder = Path(str(entry)).expanduser()
+        for entry in entries:
+            folder = Path(entry).expanduser()
             if not folder.is_absolute():
                 folder = (self.folder or Path.cwd()) / folder
-            if not isinstance(entry, str) or not folder.is_dir():
+            if not folder.is_dir():
                 self.add(
                     f"plug-in folder {entry!r} not found",
                     fld="plugins",
@@ -436,134 +328,79 @@ class _Validator:
             elif folder.resolve() not in self.plugin_dirs:
                 self.plugin_dirs.append(folder.resolve())
 
-    def _apply_overrides(self, nodes_raw: dict, overrides: list[str]) -> set[str]:
-        type_overridden: set[str] = set()
+    def _apply_overrides(self, entries: dict[Any, Any], overrides: list[str]) -> _Overrides:
+        changed = _Overrides()
         for item in overrides:
             try:
                 node, key, value = parse_override(item)
             except ValueError as exc:
                 self.add(str(exc))
                 continue
-            if node not in nodes_raw:
-                close = suggest(node, [str(n) for n in nodes_raw])
-                self.add(
-                    f"--set {item!r}: no node named {node!r}",
-                    hint=f"did you mean {close!r}?" if close else None,
-                )
+            entry = entries.get(node)
+            if entry is None:
+                close = suggest(node, [str(n) for n in entries])
+                hint = f"did you mean {close!r}?" if close else None
+                self.add(f"--set {item!r}: no node named {node!r}", hint=hint)
                 continue
-            entry = nodes_raw[node]
             if not isinstance(entry, dict):
-                continue
-            if not isinstance(entry.get("params") or {}, dict) or not isinstance(
-                entry.get("inputs") or {}, dict
-            ):
-                continue  # reported with the node below
+                continue  # reported with the node
+            section, _, port = key.partition(".")
             if key in ("type", "machine", "process"):
                 entry[key] = value
                 if key == "type":
-                    type_overridden.add(node)
-            elif key.startswith("inputs."):
-                entry["inputs"] = entry.get("inputs") or {}
-                entry["inputs"][key.split(".", 1)[1]] = value
-            else:
-                params = entry.setdefault("params", {}) or {}
-                entry["params"] = params
-                params[key] = value
-                entry.setdefault("_set", set()).add(key)
-        return type_overridden
+                    changed.types.add(node)
+            elif section == "inputs" and port:
+                if isinstance(entry.setdefault("inputs", {}) or {}, dict):
+                    entry["inputs"] = {**(entry["inputs"] or {}), port: value}
+            elif isinstance(entry.get("params") or {}, dict):
+                entry["params"] = {**(entry.get("params") or {}), key: value}
+                changed.params.setdefault(node, set()).add(key)
+        return changed
 
     def _node(
-        self, name: str, entry: Any, machines: dict, type_overridden: bool
-    ) -> NodeSpec | None:
+        self, name: str, raw: Any, machines: dict[str, MachineEntry], changed: _Overrides
+    ) -> tuple[NodeSpec | None, NodeEntry | None]:
         path = ("nodes", name)
         if not NAME.fullmatch(name):
-            self.add(
-                f"node name {name!r} is not allowed",
-                node=name,
-                path=path,
-                hint=f"it names keys and files: use {NAME_RULE}",
-            )
-            return None
-        if not isinstance(entry, dict):
-            self.add("a node must be a mapping with at least `type:`", node=name, path=path)
-            return None
-        set_by_cli = entry.pop("_set", set())
-        for key in entry:
-            if key not in NODE_KEYS:
-                close = suggest(str(key), NODE_KEYS)
-                self.add(
-                    f"unknown key {key!r}",
-                    node=name,
-                    fld=str(key),
-                    path=(*path, str(key)),
-                    hint=f"did you mean {close!r}?"
-                    if close
-                    else f"valid keys: {', '.join(NODE_KEYS)}",
-                )
-        type_name = entry.get("type")
-        if not isinstance(type_name, str) or not type_name:
-            self.add(
-                "missing `type:`",
-                node=name,
-                fld="type",
-                path=path,
-                hint="run `rvdslam nodes` for the node types",
-            )
-            return None
+            hint = f"it names keys and files: use {NAME_RULE}"
+            self.add(f"node name {name!r} is not allowed", node=name, path=path, hint=hint)
+            return None, None
+        entry, issues = parse_node(name, raw, self.lines)
+        self.issues += issues
+        if entry is None:
+            return None, None
         try:
-            cls = resolve(type_name, self.plugin_dirs)
+            cls = resolve(entry.type, self.plugin_dirs)
         except UnknownNodeType as exc:
             self.add(str(exc), node=name, fld="type", path=(*path, "type"), hint=exc.hint)
-            return None
-        params_raw = entry.get("params") or {}
-        if not isinstance(params_raw, dict):
-            self.add(
-                "params must be a mapping of name: value",
-                node=name,
-                fld="params",
-                path=(*path, "params"),
-            )
-            return None
-        fields = cls.Params.model_fields
-        if type_overridden:
-            dropped = [k for k in params_raw if k not in fields and k not in set_by_cli]
+            return None, None
+        params_raw = dict(entry.params)
+        if name in changed.types:
+            set_by_cli = changed.params.get(name, set())
+            dropped = [k for k in params_raw if k not in cls.Params.model_fields]
+            dropped = [k for k in dropped if k not in set_by_cli]
             for k in dropped:
                 params_raw.pop(k)
             if dropped:
                 self.notes.append(
-                    f"{name}: type set to {type_name!r}; dropped params it does not "
+                    f"{name}: type set to {entry.type!r}; dropped params it does not "
                     f"take: {', '.join(dropped)}"
                 )
         params = self._params(name, cls, params_raw, path)
-        machine = entry.get("machine")
-        if machine is not None and not isinstance(machine, str):
+        if entry.machine and machines and entry.machine not in machines:
+            close = suggest(entry.machine, list(machines))
             self.add(
-                f"machine must be a name, got {machine!r}",
-                node=name,
-                fld="machine",
-                path=(*path, "machine"),
-            )
-        elif machine and machines and machine not in machines:
-            close = suggest(machine, list(machines))
-            self.add(
-                f"machine {machine!r} is not in the graph's `machines:`",
+                f"machine {entry.machine!r} is not in the graph's `machines:`",
                 node=name,
                 fld="machine",
                 path=(*path, "machine"),
                 hint=f"did you mean {close!r}?" if close else f"known: {', '.join(machines)}",
             )
-        process = entry.get("process")
-        if process is not None and (not isinstance(process, str) or not process.isidentifier()):
-            self.add(
-                f"process must be a simple name, got {process!r}",
-                node=name,
-                fld="process",
-                path=(*path, "process"),
-            )
-        compress = self._compress(name, cls, entry.get("compress"), path)
-        spec = NodeSpec(name, type_name, cls, params, {}, machine, process, compress)  # type: ignore[arg-type]
-        spec._raw_inputs = entry.get("inputs") or {}  # type: ignore[attr-defined]
-        return spec if params is not None else None
+        compress = self._compress(name, cls, entry.compress, path)
+        if params is None:
+            return None, None
+        spec = NodeSpec(name, entry.type, cls, params, {}, entry.machine, entry.process, compress)
+        return spec, entry
 
     def _params(
         self, name: str, cls: type[Node], raw: dict, path: tuple[str, ...]
@@ -587,13 +424,12 @@ class _Validator:
                         else (f"it takes: {', '.join(fields)}" if fields else "it takes no params"),
                     )
                 else:
-                    value = raw.get(top)
                     self.add(
-                        f"{err['msg']} (got {value!r})",
+                        f"{err['msg']} (got {raw.get(top)!r})",
                         node=name,
                         fld=f"params.{key}",
                         path=(*path, "params", top),
-                        hint=_param_hint(cls, top),
+                        hint=param_hint(cls, top),
                     )
             return None
         except TypeError as exc:
@@ -601,20 +437,12 @@ class _Validator:
             return None
 
     def _compress(
-        self, name: str, cls: type[Node], raw: Any, path: tuple[str, ...]
+        self, name: str, cls: type[Node], raw: str | dict[str, str] | None, path: tuple[str, ...]
     ) -> dict[str, str]:
         if raw is None:
             return {}
         if isinstance(raw, str):
             raw = {port: raw for port in cls.outputs}
-        if not isinstance(raw, dict):
-            self.add(
-                "compress must be a codec name or a mapping port: codec",
-                node=name,
-                fld="compress",
-                path=(*path, "compress"),
-            )
-            return {}
         out = {}
         for port, codec in raw.items():
             if port not in cls.outputs:
@@ -637,19 +465,17 @@ class _Validator:
                 out[port] = codec
         return out
 
-    def _wire(self, specs: dict[str, NodeSpec], mode: str, queue: int | None) -> None:
+    def _wire(
+        self,
+        specs: dict[str, NodeSpec],
+        parsed: dict[str, NodeEntry],
+        mode: str,
+        queue: int | None,
+    ) -> None:
         for spec in specs.values():
-            raw_inputs = spec._raw_inputs  # type: ignore[attr-defined]
+            inputs = parsed[spec.name].inputs
             path = ("nodes", spec.name, "inputs")
-            if not isinstance(raw_inputs, dict):
-                self.add(
-                    "inputs must map an input port to node/port",
-                    node=spec.name,
-                    fld="inputs",
-                    path=path,
-                )
-                continue
-            if issubclass(spec.cls, Source) and raw_inputs:
+            if issubclass(spec.cls, Source) and inputs:
                 self.add(
                     f"{spec.type} is a source and takes no inputs",
                     node=spec.name,
@@ -657,15 +483,15 @@ class _Validator:
                     path=path,
                 )
                 continue
-            for port, wiring in raw_inputs.items():
-                self._input(spec, specs, str(port), wiring, mode, queue, (*path, str(port)))
+            for port, wiring in inputs.items():
+                self._input(spec, specs, port, wiring, mode, queue, (*path, port))
             for port in spec.cls.required():
-                if port not in raw_inputs:
+                if port not in inputs:
                     self.add(
                         f"required input {port!r} is not connected",
                         node=spec.name,
                         fld=f"inputs.{port}",
-                        path=path if path in self.lines else ("nodes", spec.name),
+                        path=path,
                         hint=f"add `inputs: {{{port}: NODE/PORT}}` carrying "
                         f"{spec.cls.inputs[port].__name__}",
                     )
@@ -676,7 +502,7 @@ class _Validator:
         spec: NodeSpec,
         specs: dict[str, NodeSpec],
         port: str,
-        wiring: Any,
+        wiring: InputEntry,
         mode: str,
         queue: int | None,
         path: tuple[str, ...],
@@ -694,52 +520,37 @@ class _Validator:
                 else f"inputs: {', '.join(spec.cls.inputs) or 'none'}",
             )
             return
-        in_queue, in_mode = queue, mode
-        if isinstance(wiring, dict):
-            for key in wiring:
-                if key not in INPUT_KEYS:
-                    self.add(
-                        f"unknown input key {key!r}",
-                        node=node,
-                        fld=fld,
-                        path=path,
-                        hint=f"valid keys: {', '.join(INPUT_KEYS)}",
-                    )
-            in_queue = wiring.get("queue", queue)
-            in_mode = wiring.get("mode", mode)
-            wiring = wiring.get("from")
-        if in_queue is None:
-            in_queue = DEFAULT_QUEUE if in_mode == "lossless" else 1
-        if not isinstance(in_queue, int) or isinstance(in_queue, bool) or in_queue < 1:
+        in_mode = wiring.mode or mode
+        in_queue = wiring.queue or queue or (DEFAULT_QUEUE if in_mode == "lossless" else 1)
+        if wiring.source == TELEMETRY:
+            self._telemetry(spec, port, in_queue, path)
+            return
+        src = self._source(spec, specs, port, wiring.source, path)
+        if src is not None:
+            spec.inputs[port] = InputSpec(src.name, wiring.source.split("/")[1], in_queue, in_mode)
+
+    def _telemetry(self, spec: NodeSpec, port: str, queue: int, path: tuple[str, ...]) -> None:
+        if not issubclass(Status, spec.cls.inputs[port]):
             self.add(
-                f"queue must be a whole number >= 1, got {in_queue!r}",
-                node=node,
-                fld=f"{fld}.queue",
+                f"{TELEMETRY} carries Status but {port!r} takes {spec.cls.inputs[port].__name__}",
+                node=spec.name,
+                fld=f"inputs.{port}",
                 path=path,
             )
             return
-        if in_mode not in MODES:
-            self.add(
-                f"unknown mode {in_mode!r}",
-                node=node,
-                fld=f"{fld}.mode",
-                path=path,
-                hint=f"use one of {', '.join(MODES)}",
-            )
-            return
-        if wiring == TELEMETRY:
-            if not issubclass(Status, spec.cls.inputs[port]):
-                self.add(
-                    f"{TELEMETRY} carries Status but {port!r} takes "
-                    f"{spec.cls.inputs[port].__name__}",
-                    node=node,
-                    fld=fld,
-                    path=path,
-                )
-                return
-            spec.inputs[port] = InputSpec(TELEMETRY, "", in_queue, "realtime")
-            return
-        if not isinstance(wiring, str) or wiring.count("/") != 1:
+        spec.inputs[port] = InputSpec(TELEMETRY, "", queue, "realtime")
+
+    def _source(
+        self,
+        spec: NodeSpec,
+        specs: dict[str, NodeSpec],
+        port: str,
+        wiring: str,
+        path: tuple[str, ...],
+    ) -> NodeSpec | None:
+        """The node feeding `spec`'s input `port` from `wiring` (NODE/PORT), if it fits."""
+        node, fld = spec.name, f"inputs.{port}"
+        if wiring.count("/") != 1:
             self.add(
                 f"expected NODE/PORT, got {wiring!r}",
                 node=node,
@@ -747,7 +558,7 @@ class _Validator:
                 path=path,
                 hint="for example `camera/frames`",
             )
-            return
+            return None
         src_name, src_port = wiring.split("/")
         src = specs.get(src_name)
         if src is None:
@@ -759,7 +570,7 @@ class _Validator:
                 path=path,
                 hint=f"did you mean {close!r}?" if close else f"nodes: {', '.join(specs)}",
             )
-            return
+            return None
         if src_port not in src.cls.outputs:
             close = suggest(src_port, list(src.cls.outputs))
             self.add(
@@ -771,7 +582,7 @@ class _Validator:
                 if close
                 else f"outputs: {', '.join(src.cls.outputs) or 'none'}",
             )
-            return
+            return None
         produced, consumed = src.cls.outputs[src_port], spec.cls.inputs[port]
         if not is_compatible(produced, consumed):
             self.add(
@@ -782,51 +593,25 @@ class _Validator:
                 path=path,
                 hint=_producers_hint(specs, consumed),
             )
-            return
-        spec.inputs[port] = InputSpec(src_name, src_port, in_queue, in_mode)
+            return None
+        return src
 
     def _check_cycles(self, specs: dict[str, NodeSpec]) -> None:
-        state: dict[str, int] = {}
-        stack: list[str] = []
-
-        def visit(name: str) -> list[str] | None:
-            state[name] = 1
-            stack.append(name)
-            for i in specs[name].inputs.values():
-                if i.source_node == TELEMETRY:
-                    continue
-                if state.get(i.source_node) == 1:
-                    return stack[stack.index(i.source_node) :] + [i.source_node]
-                if i.source_node not in state and (cycle := visit(i.source_node)):
-                    return cycle
-            stack.pop()
-            state[name] = 2
-            return None
-
-        for name in specs:
-            if name not in state and (cycle := visit(name)):
-                self.add(
-                    "cycle: " + " <- ".join(cycle),
-                    node=cycle[0],
-                    fld="inputs",
-                    path=("nodes", cycle[0], "inputs"),
-                    hint="data must flow one way; remove one of these links",
-                )
-                return
-
-
-def _param_hint(cls: type[Node], key: str) -> str | None:
-    f = cls.Params.model_fields.get(key)
-    if f is None:
-        return None
-    bits = [f"default {f.default!r}"]
-    for m in f.metadata:
-        for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
-            if getattr(m, attr, None) is not None:
-                bits.append(f"{sym} {getattr(m, attr)}")
-    if f.description:
-        bits.append(f.description)
-    return "; ".join(bits)
+        needs = {
+            name: {i.source_node for i in spec.inputs.values() if i.source_node != TELEMETRY}
+            for name, spec in specs.items()
+        }
+        try:
+            graphlib.TopologicalSorter(needs).prepare()
+        except graphlib.CycleError as exc:
+            cycle = list(reversed(exc.args[1]))  # each takes from the next
+            self.add(
+                "cycle: " + " <- ".join(cycle),
+                node=cycle[0],
+                fld="inputs",
+                path=("nodes", cycle[0], "inputs"),
+                hint="data must flow one way; remove one of these links",
+            )
 
 
 def _producers_hint(specs: dict[str, NodeSpec], consumed: type) -> str | None:

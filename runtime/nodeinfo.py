@@ -10,14 +10,25 @@ from rvdslam.runtime.node import Node
 from rvdslam.runtime.registry import catalog, resolve
 
 
-def _bounds(f: FieldInfo) -> str:
+def bounds(f: FieldInfo) -> list[str]:
+    """A param's limits as written in its Field, e.g. ['>= 0', '< 1']."""
     out = []
     for m in f.metadata:
         for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
             v = getattr(m, attr, None)
             if v is not None:
-                out.append(f"{sym}{v}")
-    return " ".join(out)
+                out.append(f"{sym} {v}")
+    return out
+
+
+def param_hint(cls: type[Node], key: str) -> str | None:
+    """Default, limits and meaning of one param, for an error about its value."""
+    f = cls.Params.model_fields.get(key)
+    if f is None:
+        return None
+    return "; ".join(
+        [f"default {f.default!r}", *bounds(f), *([f.description] if f.description else [])]
+    )
 
 
 def _type_name(annotation: object) -> str:
@@ -46,7 +57,7 @@ def describe(name: str) -> str:
     width = max((len(k) for k in fields), default=0)
     for key, f in fields.items():
         ann = _type_name(f.annotation)
-        extra = "  ".join(x for x in (_bounds(f), f.description or "") if x)
+        extra = "  ".join(x for x in (" ".join(bounds(f)), f.description or "") if x)
         lines.append(f"    {key:<{width}}  {ann} = {f.default!r}  {extra}".rstrip())
     return "\n".join(lines)
 

@@ -136,6 +136,36 @@ nodes:
         [],
         ["sink.inputs.frames.queue", "whole number >= 1"],
     ),
+    (
+        "unknown_input_key",
+        GOOD.replace("{frames: cam/frames}", "{frames: {from: cam/frames, qeue: 2}}"),
+        [],
+        ["sink.inputs.frames", "unknown input key 'qeue'", ":4"],
+    ),
+    (
+        "bad_input_mode",
+        GOOD.replace("{frames: cam/frames}", "{frames: {from: cam/frames, mode: fast}}"),
+        [],
+        ["sink.inputs.frames.mode", "unknown mode 'fast'"],
+    ),
+    (
+        "unknown_machine_key",
+        "machines:\n  a: {lisen: tcp/127.0.0.1:7447}\n" + GOOD,
+        [],
+        [":2", "machines.a.lisen", "unknown machine key 'lisen'", "did you mean 'listen'"],
+    ),
+    (
+        "bad_process",
+        GOOD.replace("params: {count: 3}", "process: a b"),
+        [],
+        ["cam.process", "process must be a simple name, got 'a b'"],
+    ),
+    (
+        "params_not_mapping",
+        GOOD.replace("params: {count: 3}", "params: [3]"),
+        [],
+        ["cam.params", "params must be a mapping of name: value"],
+    ),
 ]
 
 
@@ -180,3 +210,18 @@ def test_set_overrides_params_and_type(tmp_path: Path) -> None:
     g = load_graph(path, overrides=["sink.type=tests.nodes:CountingSink"])
     assert g.nodes["sink"].type == "tests.nodes:CountingSink"
     assert any("delay_s" in n for n in g.notes)
+
+
+def test_set_leaves_the_callers_data_alone() -> None:
+    """Overrides are applied to a copy; no marker is written into the user's dict."""
+    import copy
+
+    import yaml
+
+    from rvdslam.runtime.graph import validate
+
+    raw = yaml.safe_load(GOOD)
+    before = copy.deepcopy(raw)
+    g = validate(raw, overrides=["cam.count=7", "sink.type=tests.nodes:CountingSink"])
+    assert raw == before
+    assert g.nodes["cam"].params.count == 7
