@@ -59,7 +59,8 @@ class AzureKinect(Source):
 
     def setup(self) -> None:
         p = self.params
-        self.K, self.distortion = camera_intrinsics(p)
+        path = str(self.ctx.input_path(p.intrinsics)) if p.intrinsics else ""
+        self.K, self.distortion = camera_intrinsics(p.model_copy(update={"intrinsics": path}))
         self.rate_hz = float(p.fps)
         self.emitted = 0
         config = o3d.io.AzureKinectSensorConfig(

@@ -21,7 +21,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -97,7 +96,7 @@ class RealSense(Source):
     def _device(self) -> Any:
         p = self.params
         if p.path:
-            path = Path(p.path)
+            path = self.ctx.input_path(p.path)  # run folder, graph's folder, shipped data
             if not path.is_file():
                 raise RecordingError(f"{path}: RealSense recording not found")
             try:
