@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check", help="validate a graph without running it")
     _graph_args(p)
 
+    from rvdslam.runtime.inspect_cli import add_commands as add_inspect_commands
+
+    add_inspect_commands(sub)  # topics, echo, hz, param, logs
     sub.add_parser("graphs", help="list the shipped graphs (run one by name: rvdslam run NAME)")
     p = sub.add_parser(
         "init",
@@ -195,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.verbose:
         logging.getLogger("rvdslam").setLevel(logging.DEBUG)
-    handler = globals()[f"cmd_{args.command}"]
+    handler = getattr(args, "handler", None) or globals()[f"cmd_{args.command}"]
     try:
         return int(handler(args) or 0)
     except GraphError as exc:
@@ -285,6 +288,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
         return EXIT_USAGE
     out = args.out or new_run_dir(graph.name, args.machine)
+    from rvdslam.runtime import node_logs
+
+    node_logs.attach(Path(out), graph.nodes)  # logs/<node>.log, for `rvdslam logs NODE`
     if args.process is None:
         save_resolved(graph, out)
         attach_log(out)

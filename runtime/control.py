@@ -17,6 +17,7 @@ from typing import Any
 
 import zenoh
 
+from rvdslam.runtime import live_params
 from rvdslam.runtime.bus import open_session
 from rvdslam.runtime.lifecycle import COMMANDS, NodeRunner
 
@@ -45,8 +46,10 @@ class ControlServer:
         try:
             cmd = query.payload.to_string() if query.payload is not None else "status"
             cmd = cmd.strip() or "status"
-            if cmd == "status":
-                reply: dict[str, Any] = {"ok": True, **runner.status()}
+            if cmd.startswith(live_params.PREFIX):  # `rvdslam param get|set`
+                reply: dict[str, Any] = live_params.answer(name, runner, cmd)
+            elif cmd == "status":
+                reply = {"ok": True, **runner.status()}
             else:
                 state = runner.command(cmd)
                 applied = runner.wait_applied(RESET_WAIT_S) if cmd == "reset" else True
@@ -84,6 +87,7 @@ def register_active(graph: str, opts: Any, nodes: list[str]) -> None:
         "nodes": nodes,
         "out_dir": str(opts.out_dir),
         "control": opts.control_listen,
+        "data": opts.listen,  # `rvdslam echo` and `hz` tap the data here
         "machine": opts.machine,
         "process": opts.process,
     }

@@ -95,7 +95,7 @@ class Executor:
     # --- set-up -----------------------------------------------------------------------
     def _open_sessions(self) -> None:
         o = self.opts
-        if self.child_groups and not o.listen:
+        if not o.listen:  # for process groups, and for `rvdslam echo` and `hz` to tap the data
             o.listen = [free_tcp_endpoint()]
         if not o.control_listen:  # always reachable by `rvdslam ctl` and `rvdslam status`
             o.control_listen = [free_tcp_endpoint()]

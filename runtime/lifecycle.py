@@ -90,6 +90,7 @@ class NodeRunner:
         self._on_exit = on_exit
         self._lock = threading.Condition()
         self._pending: list[str] = []
+        self._calls: list[Callable[[], None]] = []  # run by the node's thread between messages
         self._started = threading.Event()
         self._paused = False
         self.stop_requested = False  # graceful: a source ends its stream, others drain
@@ -124,13 +125,19 @@ class NodeRunner:
             self._lock.notify_all()
             return self.state.value
 
+    def call_between(self, fn: Callable[[], None]) -> None:
+        """Have the node's thread run `fn` between two messages (a live param change)."""
+        with self._lock:
+            self._calls.append(fn)
+            self._lock.notify_all()
+
     def wait_applied(self, timeout: float) -> bool:
-        """Wait until queued commands (reset) have been applied by the node's thread."""
+        """Wait until queued commands (reset, calls) have been applied by the node's thread."""
         deadline = time.monotonic() + timeout
         with self._lock:
-            while self._pending and time.monotonic() < deadline:
+            while (self._pending or self._calls) and time.monotonic() < deadline:
                 self._lock.wait(0.02)
-            return not self._pending
+            return not (self._pending or self._calls)
 
     def start(self) -> None:
         self.thread.start()
@@ -187,6 +194,9 @@ class NodeRunner:
                     self._pending.clear()
                     self.node.reset()
                     self.counters.resets += 1
+                    self._lock.notify_all()
+                while self._calls:
+                    self._calls.pop(0)()
                     self._lock.notify_all()
                 if self.abort_requested:
                     return False

@@ -73,6 +73,8 @@ class Node:
     inputs: ClassVar[dict[str, type[Message]]] = {}
     outputs: ClassVar[dict[str, type[Message]]] = {}
     required_inputs: ClassVar[tuple[str, ...] | None] = None  # None: every input is required
+    # params `rvdslam param set` may change while the node runs (applied between messages)
+    live_params: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
         self,

@@ -42,6 +42,8 @@ class BoxFilter(ImageFilter):
 
     Params = BoxFilterParams
     params: BoxFilterParams
+    # read per frame: safe to change mid-run
+    live_params = ("u_min", "u_max", "v_min", "v_max", "z_min", "z_max", "blank_color")
 
     def apply(self, msg: RGBDFrame) -> dict[str, Any]:
         p = self.params

@@ -23,6 +23,7 @@ class DepthRange(ImageFilter):
 
     Params = DepthRangeParams
     params: DepthRangeParams
+    live_params = ("z_min", "z_max", "blank_color")  # read per frame: safe to change mid-run
 
     def apply(self, msg: RGBDFrame) -> dict[str, Any]:
         p = self.params
