@@ -28,6 +28,7 @@ NODES: dict[str, str] = {
     "depth_range": "rvdslam.nodes.filters.depth_range:DepthRange",
     "undistort": "rvdslam.nodes.filters.undistort:Undistort",
     "ir_to_color": "rvdslam.nodes.filters.ir_to_color:IrToColor",
+    "stereo_depth": "rvdslam.nodes.filters.stereo_depth:StereoDepth",
     "mesh_writer": "rvdslam.nodes.sinks.mesh_writer:MeshWriter",
     "pointcloud_writer": "rvdslam.nodes.sinks.pointcloud_writer:PointCloudWriter",
     "report": "rvdslam.nodes.sinks.report:Report",

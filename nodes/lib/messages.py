@@ -85,3 +85,20 @@ class PointCloud(Message):
     points: np.ndarray
     colors: np.ndarray | None = None
     normals: np.ndarray | None = None
+
+
+@dataclass(kw_only=True)
+class StereoPair(Message):
+    """Left and right images (HxW or HxWx3 uint8, unrectified) with the pair's calibration:
+    each camera's 3x3 matrix and OpenCV distortion, and the right camera's pose in the left
+    one's frame as OpenCV's stereoCalibrate gives it (x_right = R x_left + T, T in metres)."""
+
+    left: np.ndarray
+    right: np.ndarray
+    K_left: np.ndarray
+    K_right: np.ndarray
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    T: np.ndarray = field(default_factory=lambda: np.array([-0.12, 0.0, 0.0]))
+    dist_left: np.ndarray | None = None
+    dist_right: np.ndarray | None = None
+    gt_pose: np.ndarray | None = None
