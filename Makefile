@@ -25,6 +25,7 @@ setup: $(STAMP)
 
 $(STAMP): pyproject.toml
 	@bash -c 'source .ci/system-deps.sh && need_lib libusb-1.0.so.0 libusb-1.0-0 "Open3D"'
+	@bash -c 'source .ci/system-deps.sh && need_apt graphviz "rvdslam graph (optional: without it a matplotlib layout)"' || true
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "rvdslam needs Python 3.11 or newer")'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip

@@ -77,3 +77,33 @@ def add_commands(sub: Any) -> None:
     p.set_defaults(
         handler=_verb(lambda i, a: _print(i.log_file(a.graph, a.node, a.run_dir).read_text()))
     )
+    add_draw_command(sub)
+
+
+def _draw(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.graph import load_graph
+    from rvdslam.runtime.graph_draw import draw, to_dot
+    from rvdslam.runtime.graph_files import resolve_graph_arg
+
+    graph = load_graph(resolve_graph_arg(args.graph))
+    if args.dot:
+        print(to_dot(graph), end="")
+        return 0
+    engine = draw(graph, args.out, args.engine)
+    print(f"wrote {args.out} ({engine})")
+    return 0
+
+
+def add_draw_command(sub: Any) -> None:
+    """`rvdslam graph GRAPH --out graph.png`."""
+    p = sub.add_parser(
+        "graph",
+        help="draw a graph with its machines and process groups",
+        description="Draw a graph file (or a shipped graph by name): Graphviz if `dot` is "
+        "installed, else a layered layout with matplotlib.",
+    )
+    p.add_argument("graph", help="graph file or shipped graph name")
+    p.add_argument("--out", type=Path, default=Path("graph.png"), help="png, svg or pdf")
+    p.add_argument("--engine", choices=("auto", "graphviz", "matplotlib"), default="auto")
+    p.add_argument("--dot", action="store_true", help="print the Graphviz DOT text instead")
+    p.set_defaults(handler=_draw)
