@@ -14,7 +14,8 @@ import time
 from bench.figures import REPO
 
 SUITE = [  # (script, what it measures, issue)
-    ("transport", "hop latency, throughput, runtime overhead", "runtime"),
+    ("transport", "hop latency, throughput, memory against dora-rs; runtime overhead", "runtime"),
+    ("realtime", "a pipeline at 15 and 30 Hz: drops, pose latency, accuracy", "real time"),
     ("sources", "tum_reader and scenario rendering rates", "sources"),
     ("trackers", "every tracker's rate and ATE on the same frames", "trackers"),
     ("difodo_reference", "our DIFODO against MRPT's CDifodo", "trackers"),
