@@ -9,7 +9,8 @@ import pytest
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.lib import se3, tum
 from rvdslam.nodes.lib.messages import RGBDFrame
-from rvdslam.nodes.trackers.difodo import Difodo, pyramid_down, subsample_depth
+from rvdslam.nodes.trackers.difodo import Difodo
+from rvdslam.nodes.trackers.difodo_kernels import pyramid_down, subsample_depth
 from tests.conftest import REDKITCHEN
 
 DATA = REDKITCHEN
