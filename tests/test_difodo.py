@@ -1,6 +1,11 @@
-"""DIFODO: known motions on synthetic depth, ATE on real Kinect frames, degenerate input."""
+"""DIFODO: known motions on synthetic depth, ATE on real Kinect frames, degenerate input,
+kernels under bounds checking, determinism."""
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import numpy as np
 import open3d as o3d
@@ -10,8 +15,8 @@ from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.lib import se3, tum
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.difodo import Difodo
-from rvdslam.nodes.trackers.difodo_kernels import pyramid_down, subsample_depth
-from tests.conftest import REDKITCHEN
+from rvdslam.nodes.trackers.difodo_kernels import pyramid_down, subsample_depth, warp_depth
+from tests.conftest import REDKITCHEN, REPO, rvdslam, write_graph
 
 DATA = REDKITCHEN
 
@@ -170,3 +175,69 @@ def test_redkitchen_ate() -> None:
     rel = [se3.inv(se3.inv(gt[k]) @ gt[k + 1]) @ se3.inv(est[k]) @ est[k + 1] for k in range(49)]
     assert np.sqrt(np.mean([np.sum(r[:3, 3] ** 2) for r in rel])) < 0.0032
     assert np.degrees(np.sqrt(np.mean([se3.rotation_angle(r) ** 2 for r in rel]))) < 0.12
+
+
+def exercise_kernels(data: str) -> None:
+    """Every kernel on the cases that went out of bounds; run under NUMBA_BOUNDSCHECK=1.
+
+    Points warped to just left of the last column (rounded onto it in float32: the
+    segfault) and half a pixel left of the image; odd image sizes and pyramids whose
+    coarsest levels are a few pixels or empty; real 640x480 frames where the unchecked
+    kernels wrote out of bounds (frames 4-10 of redkitchen-50, measured: frame 6).
+    """
+    rows, cols = 37, 53
+    depth = np.full((rows, cols), 2.0, np.float32)
+    k = np.array([50.0, 50.0, 26.1, 18.3])
+    for shift in (1e-9, 0.5, -0.5):  # old cx, cy = new - shift: points move left and up
+        out = warp_depth(depth, np.eye(4), k, k - [0.0, 0.0, shift, shift], 4.0)
+        np.testing.assert_allclose(out[1:-1, 1:-1], 2.0, rtol=1e-6, err_msg=str(shift))
+    rng = np.random.default_rng(7)
+    field = rng.normal(size=(9, 11)).cumsum(0).cumsum(1)
+    z = 2.0 + 0.1 * np.kron(field, np.ones((12, 12)))  # 108x132, steps every 12 px
+    for params in ({"ctf_levels": 5}, {"downsample": 3, "ctf_levels": 8}):
+        tracker = Difodo(**params)
+        for s in range(4):
+            d = np.round(z[s : s + 61, 2 * s : 2 * s + 83] * 5000).astype(np.uint16)
+            tracker.process("frames", RGBDFrame(seq=s, depth=d, depth_scale=5000.0, **K))
+    if os.path.isdir(data):
+        frames = [
+            e["frames"] for e in TumReader(path=data, color=False, start=4, stop=11).generate()
+        ]
+        for params in ({}, {"downsample": 2, "occlusion_slope": 0.0}):
+            _track(frames + frames[::-1], **params)
+    print("kernels exercised")
+
+
+def test_kernels_stay_in_bounds(tmp_path) -> None:
+    """Bounds-checked compilation in its own cache, so the normal cache stays unchecked."""
+    env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": str(tmp_path)}
+    code = f"from tests.test_difodo import exercise_kernels; exercise_kernels({str(DATA)!r})"
+    run = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=600
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "kernels exercised" in run.stdout
+
+
+DETERMINISM_GRAPH = """
+name: difodo-determinism
+nodes:
+  camera: {{type: tum_reader, params: {{path: '{data}', color: false, stop: 15}}}}
+  tracker: {{type: difodo, inputs: {{frames: camera/frames}}}}
+  traj: {{type: trajectory_writer, inputs: {{poses: tracker/poses}}}}
+"""
+
+
+def test_same_frames_same_trajectory(tmp_path, redkitchen) -> None:
+    """Two runs in separate processes: the same trajectory file, byte for byte (1e-9 m)."""
+    graph = write_graph(tmp_path, DETERMINISM_GRAPH.format(data=redkitchen))
+    texts = []
+    for run in ("a", "b"):
+        done = rvdslam("run", str(graph), "--out", str(tmp_path / run))
+        assert done.returncode == 0, done.stderr[-2000:]
+        texts.append((tmp_path / run / "trajectory.txt").read_text())
+    assert texts[0] == texts[1] and len(texts[0].splitlines()) >= 15
+    # and in one process, bit for bit
+    frames = [e["frames"] for e in TumReader(path=str(redkitchen), color=False, stop=15).generate()]
+    first, second = (np.array([p.T for p in _track(frames)[1]]) for _ in range(2))
+    assert np.array_equal(first, second)
