@@ -21,7 +21,8 @@ import psutil
 
 from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
-from rvdslam.runtime.bus import Inlet, Outlet, data_key, free_tcp_endpoint, open_session
+from rvdslam.runtime import keys
+from rvdslam.runtime.bus import Inlet, Outlet, free_tcp_endpoint, open_session
 
 MB = 2**20
 H, W = 424, 512  # one Kinect v2 RGB-D frame: depth uint16 + colour RGB = 1,085,440 bytes
@@ -78,7 +79,7 @@ def receive_all(
 def hop(cross_process: bool, n: int, period: float, delay: float = 0.0) -> dict:
     """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless)."""
     wake = threading.Condition()
-    key = data_key("bench", "pub", f"frames{int(cross_process)}{period}{delay}")
+    key = keys.data("bench", "pub", f"frames{int(cross_process)}{period}{delay}")
     if cross_process:
         ep = free_tcp_endpoint()
         session = open_session([ep], [])

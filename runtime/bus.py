@@ -18,6 +18,7 @@ import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,20 +39,25 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 
 
 def open_session(
-    listen: list[str] = (), connect: list[str] = (), shm: bool = True
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    shm: bool = True,
+    security: Mapping[str, Any] | None = None,
 ) -> zenoh.Session:
-    """A peer session with multicast scouting off: endpoints are always explicit."""
+    """A peer session with multicast scouting off: endpoints are always explicit.
+
+    `security` holds further Zenoh config entries (path -> value), e.g. TLS files and
+    `access_control` from `runtime.security`.
+    """
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
+    for path, value in (security or {}).items():
+        conf.insert_json5(path, json.dumps(value))
     return zenoh.open(conf)
-
-
-def data_key(graph: str, node: str, port: str) -> str:
-    return f"rvdslam/{graph}/{node}/{port}"
 
 
 @dataclass

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 
 from rvdslam.runtime.graph import Graph, GraphError, load_graph
 from rvdslam.runtime.package import package_version
@@ -87,6 +88,22 @@ def _endpoint_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--control-connect", action="append", default=[], metavar="ENDPOINT")
 
 
+def _run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--run",
+        "--graph",
+        dest="run",
+        help="run id, its beginning, or graph name (needed when several runs are active)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="control endpoint of a remote run",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rvdslam",
@@ -123,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="after a stop, seconds the graph may take to drain before abort (15)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--run-id",
+        help="id in every key of this run (default: graph name + random; across machines: "
+        "graph name + a hash of its machine names, the same on each)",
+    )
     p.add_argument("--process", help=argparse.SUPPRESS)  # internal: a `process:` group worker
 
     p = sub.add_parser("check", help="validate a graph without running it")
@@ -152,18 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("node")
     p.add_argument("cmd", choices=("start", "pause", "resume", "reset", "stop", "status"))
-    p.add_argument("--graph", help="graph name, if several runs are active")
-    p.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="control endpoint of a remote run",
-    )
+    _run_args(p)
 
-    p = sub.add_parser("status", help="live table of every running node")
-    p.add_argument("--graph")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p = sub.add_parser("status", help="live table of the nodes of one run")
+    _run_args(p)
     p.add_argument("--once", action="store_true", help="print one table and exit")
     p.add_argument("--json", action="store_true", help="with --once: JSON instead of a table")
 
@@ -298,6 +312,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             console.print(f"run folder: {out}", markup=False)
     opts = RunOptions(
         out_dir=Path(out),
+        run_id=run_id_for(graph, args),
         machine=args.machine,
         process=args.process,
         wait_s=args.wait if args.process is None else (args.wait or 60.0),
@@ -363,21 +378,59 @@ def cmd_nodes(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_id_for(graph: Graph, args: argparse.Namespace) -> str:
+    """The run id: given, or fresh on one host, or the same on every machine of a split run."""
+    import hashlib
+
+    from rvdslam.runtime import keys
+
+    if args.run_id:
+        return keys.check_name("run id", args.run_id)
+    if args.machine:
+        digest = hashlib.sha256(" ".join([graph.name, *graph.machine_names()]).encode())
+        return f"{graph.name}-{digest.hexdigest()[:6]}"
+    return keys.new_run_id(graph.name)
+
+
+def _open_run(args: argparse.Namespace) -> tuple[Any, str] | int:
+    """A session to the one run addressed, or the exit code after printing why there is none."""
+    from rvdslam.runtime.active import StateDirError
+    from rvdslam.runtime.control import RunChoiceError, open_run
+    from rvdslam.runtime.keys import NameRefused
+
+    try:
+        return open_run(args.run, args.connect)
+    except (RunChoiceError, NameRefused, StateDirError) as exc:
+        console.print(f"[red]error:[/] {escape(str(exc))}")
+        return exc.code if isinstance(exc, RunChoiceError) else EXIT_USAGE
+
+
 def cmd_ctl(args: argparse.Namespace) -> int:
     from rvdslam.runtime.control import send_command
+    from rvdslam.runtime.keys import NameRefused, check_name
 
-    replies = send_command(args.node, args.cmd, graph=args.graph, connect=args.connect)
+    try:
+        check_name("node", args.node)
+    except NameRefused as exc:
+        console.print(f"[red]error:[/] {escape(str(exc))}")
+        return EXIT_USAGE
+    opened = _open_run(args)
+    if isinstance(opened, int):
+        return opened
+    session, run = opened
+    try:
+        replies = send_command(args.node, args.cmd, run=run, session=session)
+    finally:
+        session.close()
     if not replies:
-        console.print(
-            f"[red]error:[/] no running node {args.node!r} answered"
-            + ("" if args.connect else " (is a run active on this host? `rvdslam status --once`)")
-        )
+        console.print(f"[red]error:[/] run {escape(run)}: no node {args.node!r} answered")
         return 1
     for r in replies:
         print(
             json.dumps(r)
             if args.cmd == "status"
-            else f"{r.get('node')}: {r.get('command', args.cmd)} -> {r.get('state')}"
+            else f"{r.get('run')}/{r.get('node')}: {r.get('command', args.cmd)} -> "
+            f"{r.get('state')}"
             + ("" if r.get("ok", True) else f" (not applied: {r.get('error', 'busy')})")
         )
     return 0 if all(r.get("ok", True) for r in replies) else 1
@@ -385,20 +438,23 @@ def cmd_ctl(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     from rvdslam.runtime import telemetry
-    from rvdslam.runtime.control import client_session
 
-    session = client_session(args.connect)
+    opened = _open_run(args)
+    if isinstance(opened, int):
+        return opened
+    session, run = opened
     try:
         if args.once:
-            statuses = telemetry.collect(session, args.graph, seconds=1.5)
+            statuses = telemetry.collect(session, run, seconds=1.5)
             if args.json:
                 print(json.dumps(statuses, indent=2))
             elif statuses:
-                Console(width=None if sys.stdout.isatty() else 160).print(telemetry.table(statuses))
+                wide = Console(width=None if sys.stdout.isatty() else 160)
+                wide.print(telemetry.table(statuses, run))
             else:
-                print("no running nodes found")
+                print(f"run {run}: no node status heard")
         else:
-            telemetry.watch(session, args.graph)
+            telemetry.watch(session, run)
     finally:
         session.close()
     return 0

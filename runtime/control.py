@@ -1,45 +1,65 @@
-"""Run-time control over Zenoh: `rvdslam ctl NODE CMD` and the list of active runs.
+"""Run-time control over Zenoh: `rvdslam ctl NODE CMD`, and finding the one run to address.
 
-Each process serves a queryable per node at `rvdslam/<graph>/<node>/@ctl` on its control
-session (a link of its own, so a command is answered even while data links are saturated).
-Running processes note their control endpoint in a small file under the user's state
-directory, so `rvdslam ctl` and `rvdslam status` find local runs without multicast scouting.
+Each process serves a queryable per node at `keys.ctl(run, node)` on its control session (a
+link of its own, so a command is answered even while data links are saturated), and one at
+`keys.run_info(run, process)` that says which run, graph, machine and nodes it holds. Tools
+address exactly one run: the only one active, or the one `--run` names (a run id, its start,
+or a graph name); several matching is an error that lists them, and wildcards are refused.
+Local runs are found in the state folder (`active`), remote ones by asking the endpoints given.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import os
-import tempfile
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-from rvdslam.runtime import live_params
+from rvdslam.runtime import active, keys, live_params
 from rvdslam.runtime.bus import open_session
 from rvdslam.runtime.lifecycle import COMMANDS, NodeRunner
 
 RESET_WAIT_S = 0.8
 
 
-def ctl_key(graph: str, node: str) -> str:
-    return f"rvdslam/{graph}/{node}/@ctl"
+class RunChoiceError(Exception):
+    """No run (exit 1: nothing to reach) or several (exit 2: the user must choose) match."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class ControlServer:
-    """Answers lifecycle commands for the nodes of this process."""
+    """Answers lifecycle commands for the nodes of this process, and who this process is."""
 
-    def __init__(self, session: zenoh.Session, graph: str, runners: dict[str, NodeRunner]) -> None:
-        self.runners = runners
+    def __init__(
+        self,
+        session: zenoh.Session,
+        run: str,
+        runners: dict[str, NodeRunner],
+        info: Callable[[], dict[str, Any]],
+        process: str,
+    ) -> None:
+        self.run, self.runners, self._info = run, runners, info
         self._queryables = [
             session.declare_queryable(
-                ctl_key(graph, name),
+                keys.ctl(run, name),
                 zenoh.handlers.Callback(lambda q, n=name: self._answer(n, q), indirect=False),
             )
             for name in runners
         ]
+        self._queryables.append(
+            session.declare_queryable(
+                keys.run_info(run, process),
+                zenoh.handlers.Callback(self._answer_info, indirect=False),
+            )
+        )
+
+    def _answer_info(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self._info(), default=str))
 
     def _answer(self, name: str, query: zenoh.Query) -> None:
         runner = self.runners[name]
@@ -63,7 +83,7 @@ class ControlServer:
                 }
         except ValueError as exc:
             reply = {"ok": False, "node": name, "error": str(exc)}
-        query.reply(query.key_expr, json.dumps(reply))
+        query.reply(query.key_expr, json.dumps({"run": self.run, **reply}))
 
     def close(self) -> None:
         for q in self._queryables:
@@ -71,77 +91,81 @@ class ControlServer:
                 q.undeclare()
 
 
-# --- active runs ----------------------------------------------------------------------------
-def state_dir() -> Path:
-    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
-    path = Path(base) / f"rvdslam-{os.getuid()}" / "active"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
-def register_active(graph: str, opts: Any, nodes: list[str]) -> None:
-    """Note this process's control endpoint so local tools can reach it."""
-    info = {
-        "pid": os.getpid(),
-        "graph": graph,
-        "nodes": nodes,
-        "out_dir": str(opts.out_dir),
-        "control": opts.control_listen,
-        "data": opts.listen,  # `rvdslam echo` and `hz` tap the data here
-        "machine": opts.machine,
-        "process": opts.process,
-    }
-    (state_dir() / f"{os.getpid()}.json").write_text(json.dumps(info))
-
-
-def unregister_active() -> None:
-    (state_dir() / f"{os.getpid()}.json").unlink(missing_ok=True)
-
-
-def active_runs() -> list[dict[str, Any]]:
-    """Runs on this host that are still alive."""
-    runs = []
-    for f in state_dir().glob("*.json"):
-        try:
-            info = json.loads(f.read_text())
-            os.kill(int(info["pid"]), 0)
-        except (OSError, ValueError, KeyError):
-            f.unlink(missing_ok=True)
+# --- finding the run ------------------------------------------------------------------------
+def group_runs(entries: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per-process entries merged per run id."""
+    runs: dict[str, dict[str, Any]] = {}
+    for e in entries:
+        if not isinstance(e.get("run"), str):
             continue
-        runs.append(info)
+        r = runs.setdefault(
+            e["run"], {"run": e["run"], "graph": e.get("graph"), "control": [], "machines": set()}
+        )
+        r["control"] += list(e.get("control") or [])
+        if e.get("machine"):
+            r["machines"].add(e["machine"])
     return runs
 
 
-def client_session(connect: list[str] | None = None) -> zenoh.Session:
-    """A session connected to the given endpoints, or to every active local run."""
-    endpoints = list(connect or [])
-    if not endpoints:
-        for run in active_runs():
-            endpoints.extend(run.get("control") or [])
-    return open_session([], endpoints, shm=False)
+def query_runs(session: zenoh.Session, timeout: float = 2.0) -> dict[str, dict[str, Any]]:
+    """Runs that answer on `session` (their processes' `run_info` replies)."""
+    found = []
+    for reply in session.get(keys.run_info("*"), timeout=timeout):
+        if reply.ok is not None:
+            with contextlib.suppress(ValueError):
+                found.append(json.loads(reply.ok.payload.to_string()))
+    return group_runs(found)
+
+
+def choose(runs: dict[str, dict[str, Any]], wanted: str | None, where: str) -> str:
+    """The one run id that `wanted` (None: any) names; RunChoiceError otherwise."""
+    if wanted is not None:
+        keys.check_name("run", wanted)
+        exact = [r for r in runs if r == wanted]
+        match = exact or [r for r in runs if r.startswith(wanted) or runs[r].get("graph") == wanted]
+    else:
+        match = list(runs)
+    if len(match) == 1:
+        return match[0]
+    if not match:
+        known = ", ".join(sorted(runs)) or "none"
+        what = f"matching {wanted!r} " if wanted else ""
+        raise RunChoiceError(f"no run {what}is active {where} (active: {known})", 1)
+    listed = "; ".join(f"{r} (graph {runs[r].get('graph')})" for r in sorted(match))
+    raise RunChoiceError(f"{len(match)} runs match {where}: {listed}; choose one with --run", 2)
+
+
+def open_run(
+    wanted: str | None,
+    connect: list[str] | None = None,
+    security: dict[str, Any] | None = None,
+) -> tuple[zenoh.Session, str]:
+    """A session reaching exactly one run, and its id.
+
+    Local runs: only the chosen run's control endpoints are connected, so this tool never
+    links two runs to each other (peers gossip the endpoints they know).
+    """
+    if connect:
+        session = open_session([], list(connect), shm=False, security=security)
+        try:
+            return session, choose(query_runs(session), wanted, f"at {', '.join(connect)}")
+        except BaseException:
+            session.close()
+            raise
+    runs = group_runs(active.entries())
+    run = choose(runs, wanted, "on this host")
+    return open_session([], runs[run]["control"], shm=False, security=security), run
 
 
 def send_command(
-    node: str,
-    cmd: str,
-    *,
-    graph: str | None = None,
-    connect: list[str] | None = None,
-    timeout: float = 3.0,
-    session: zenoh.Session | None = None,
+    node: str, cmd: str, *, run: str, session: zenoh.Session, timeout: float = 3.0
 ) -> list[dict[str, Any]]:
-    """Send a lifecycle command; returns each answering node's reply."""
+    """Send a lifecycle command to one node of one run; returns its replies (one per node)."""
     if cmd not in (*COMMANDS, "status"):
         raise ValueError(f"unknown command {cmd!r}; use one of {', '.join((*COMMANDS, 'status'))}")
-    own = session is None
-    session = session or client_session(connect)
-    try:
-        replies = session.get(ctl_key(graph or "*", node), payload=cmd, timeout=timeout)
-        out = []
-        for reply in replies:
-            if reply.ok is not None:
-                out.append(json.loads(reply.ok.payload.to_string()))
-        return out
-    finally:
-        if own:
-            session.close()
+    keys.check_name("node", node)
+    out = []
+    for reply in session.get(keys.ctl(run, node), payload=cmd, timeout=timeout):
+        if reply.ok is not None:
+            out.append(json.loads(reply.ok.payload.to_string()))
+    return out

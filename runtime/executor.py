@@ -26,8 +26,9 @@ from typing import Any
 import psutil
 import zenoh
 
-from rvdslam.runtime import control, telemetry
-from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, data_key, free_tcp_endpoint, open_session
+from rvdslam.runtime import active, control, keys, telemetry
+from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.fingerprint import differences, fingerprint
 from rvdslam.runtime.graph import TELEMETRY, Graph, NodeSpec
 from rvdslam.runtime.lifecycle import NodeRunner, State
 from rvdslam.runtime.node import NodeContext, Source
@@ -43,6 +44,8 @@ class RunOptions:
     """Where this process sits in the run."""
 
     out_dir: Path
+    # in every key expression of the run, so runs never hear each other
+    run_id: str = field(default_factory=lambda: keys.new_run_id("run"))
     machine: str | None = None  # run only the nodes placed on this machine
     process: str | None = None  # worker: run only this process group
     listen: list[str] = field(default_factory=list)
@@ -52,14 +55,11 @@ class RunOptions:
     wait_s: float | None = None  # how long to wait for other processes' nodes (None: forever)
     drain_s: float = 15.0  # after a stop, how long the graph may drain before it is aborted
     quiet: bool = False
+    security: dict[str, Any] = field(default_factory=dict)  # Zenoh config: TLS, access control
 
 
 class NodeBuildError(Exception):
     """A node refused its params or inputs while being built; nothing has run."""
-
-
-def token_key(graph: str, what: str, node: str) -> str:
-    return f"rvdslam/{graph}/@{what}/{node}"
 
 
 class Executor:
@@ -91,6 +91,29 @@ class Executor:
         self.build_error: str | None = None
         self._stopping_since: float | None = None
         self._started_at = time.time()
+        self._resolved = graph.to_dict()
+        self._fingerprint = fingerprint(self._resolved)
+        self.producers: dict[str, str] = {}  # remote node -> Zenoh id of its data session
+
+    def _process_label(self) -> str:
+        return f"{self.opts.machine or 'host'}.{self.opts.process or 'main'}"
+
+    def info(self) -> dict[str, Any]:
+        """Who this process is, for `rvdslam ctl/status` and the other machines of the run."""
+        o = self.opts
+        return {
+            "run": o.run_id,
+            "graph": self.graph.name,
+            "machine": o.machine,
+            "process": o.process,
+            "nodes": list(self.runners),
+            "control": o.control_listen,
+            "data": o.listen,  # `rvdslam echo` and `hz` tap the data here
+            "out_dir": str(o.out_dir),
+            "zid": str(self.data.zid()),
+            "fingerprint": self._fingerprint,
+            "resolved": self._resolved,
+        }
 
     # --- set-up -----------------------------------------------------------------------
     def _open_sessions(self) -> None:
@@ -99,8 +122,8 @@ class Executor:
             o.listen = [free_tcp_endpoint()]
         if not o.control_listen:  # always reachable by `rvdslam ctl` and `rvdslam status`
             o.control_listen = [free_tcp_endpoint()]
-        self.data = open_session(o.listen, o.connect)
-        self.ctl = open_session(o.control_listen, o.control_connect, shm=False)
+        self.data = open_session(o.listen, o.connect, security=o.security)
+        self.ctl = open_session(o.control_listen, o.control_connect, shm=False, security=o.security)
 
     def _build(self) -> None:
         g = self.graph
@@ -121,14 +144,16 @@ class Executor:
             for port, i in spec.inputs.items():
                 if i.source_node == TELEMETRY:  # every node's status, fed from the control plane
                     inlet = Inlet(None, TELEMETRY, "realtime", 256, group.wake, ends_stream=False)
-                    self._feeds.append(telemetry.Feed(self.ctl, g.name, inlet))
+                    self._feeds.append(telemetry.Feed(self.ctl, self.opts.run_id, inlet))
                 else:
-                    key = data_key(g.name, i.source_node, i.source_port)
+                    key = keys.data(self.opts.run_id, i.source_node, i.source_port)
                     inlet = Inlet(self.data, key, i.mode, i.queue, group.wake)
                 group.inlets[port] = inlet
             outlets = {
                 port: Outlet(
-                    self.data, data_key(g.name, spec.name, port), spec.compress.get(port, "none")
+                    self.data,
+                    keys.data(self.opts.run_id, spec.name, port),
+                    spec.compress.get(port, "none"),
                 )
                 for port in spec.cls.outputs
             }
@@ -144,12 +169,12 @@ class Executor:
     def _declare_presence(self) -> None:
         lv = self.data.liveliness()
         self._tokens = [
-            lv.declare_token(token_key(self.graph.name, "node", n)) for n in self.runners
+            lv.declare_token(keys.token(self.opts.run_id, "node", n)) for n in self.runners
         ]
         # `@` chunks are verbatim in Zenoh: each kind of token needs its own subscriber
         self._liveliness_subs = [
             lv.declare_subscriber(
-                token_key(self.graph.name, what, "*"),
+                keys.token(self.opts.run_id, what),
                 zenoh.handlers.Callback(self._on_liveliness, indirect=False),
                 history=True,
             )
@@ -180,7 +205,7 @@ class Executor:
         for r in self.runners.values():
             with r.inlets.wake:
                 for inlet in r.inlets.inlets.values():
-                    if inlet.key.startswith(f"rvdslam/{self.graph.name}/{node}/"):
+                    if inlet.key.startswith(keys.node_prefix(self.opts.run_id, node)):
                         inlet.eos = True
                 r.inlets.wake.notify_all()
 
@@ -197,6 +222,8 @@ class Executor:
                 group,
                 "--out",
                 str(self.opts.out_dir),
+                "--run-id",
+                self.opts.run_id,
                 "--quiet",
                 *sum((["--connect", e] for e in self.opts.listen), []),
                 *sum((["--control-connect", e] for e in self.opts.control_listen), []),
@@ -232,6 +259,8 @@ class Executor:
                     )
                     last_note = now
                 self._changed.wait(0.2)
+        if not self._check_peers():
+            return False
         # a consumer's declaration travels with its token; still confirm each link is matched
         deadline = time.monotonic() + 5.0
         for name, r in self.runners.items():
@@ -247,6 +276,34 @@ class Executor:
                     return False
         return True
 
+    def _check_peers(self) -> bool:
+        """Learn each remote node's session; refuse a machine that runs a different graph."""
+        peers = []
+        for reply in self.ctl.get(keys.run_info(self.opts.run_id), timeout=3.0):
+            if reply.ok is not None:
+                with contextlib.suppress(ValueError):
+                    peers.append(json.loads(reply.ok.payload.to_string()))
+        for peer in peers:
+            for node in peer.get("nodes") or []:
+                if node in self.remote:
+                    self.producers[node] = str(peer.get("zid"))
+            if (
+                self.opts.process is None
+                and peer.get("process") is None
+                and peer.get("machine") != self.opts.machine
+                and peer.get("fingerprint") != self._fingerprint
+            ):
+                diff = differences(self._resolved, peer.get("resolved") or {})
+                self.build_error = (
+                    f"machine {peer.get('machine')!r} runs a different graph (fingerprint "
+                    f"{peer.get('fingerprint')} there, {self._fingerprint} here): "
+                    + ("; ".join(diff) or "see its graph.yaml")
+                    + "; start every machine with the same graph and --set values"
+                )
+                self._fail(self.build_error)
+                return False
+        return True
+
     # --- running ------------------------------------------------------------------------
     def _on_runner_exit(self, runner: NodeRunner) -> None:
         with self._changed:
@@ -257,7 +314,7 @@ class Executor:
         with contextlib.suppress(zenoh.ZError):
             self._done_tokens.append(
                 self.data.liveliness().declare_token(
-                    token_key(self.graph.name, "done", runner.name)
+                    keys.token(self.opts.run_id, "done", runner.name)
                 )
             )
 
@@ -337,10 +394,15 @@ class Executor:
                 self.build_error = str(exc)
                 self._fail(self.build_error)
                 return EXIT_USAGE
+            server = control.ControlServer(  # before presence: peers ask it once they see us
+                self.ctl, self.opts.run_id, self.runners, self.info, self._process_label()
+            )
             self._declare_presence()
-            server = control.ControlServer(self.ctl, self.graph.name, self.runners)
-            telem = telemetry.Publisher(self.ctl, self.graph.name, self.runners)
-            control.register_active(self.graph.name, self.opts, list(self.runners))
+            telem = telemetry.Publisher(self.ctl, self.opts.run_id, self.runners)
+            try:
+                active.register(self.info())
+            except active.StateDirError as exc:  # the run goes on; only local tools miss it
+                log.warning("not listed for rvdslam ctl/status: %s", exc)
             self._spawn_children()
             self._rss_start = psutil.Process().memory_info().rss / 2**20
             if self._wait_for_remote():
@@ -365,7 +427,7 @@ class Executor:
             self._write_summary(code)
             if server:
                 server.close()
-            control.unregister_active()
+            active.unregister()
             self.ctl.close()
             self.data.close()
         return code

@@ -6,7 +6,7 @@
     rvdslam param get|set NODE.PARAM [VALUE]   a live param (see `live_params`)
     rvdslam logs NODE                   the node's log file in the run folder
 
-Runs on this host are found in the state folder (`control.active_runs`); `echo` and `hz`
+Runs on this host are found in the state folder (`runtime.active`); `echo` and `hz`
 subscribe to the topic on the run's data session like any remote consumer would, `topics`
 reads the telemetry twice to turn output counts into rates, `param` travels on the control
 link. Exit codes: 0 done, 1 no run or node answered, 2 a bad request.
@@ -23,10 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from rvdslam.runtime import control, live_params
-from rvdslam.runtime.bus import data_key, open_session
+from rvdslam.runtime import active, control, keys, live_params
+from rvdslam.runtime.bus import open_session
 from rvdslam.runtime.codec import CodecError, decode
-from rvdslam.runtime.telemetry import status_key
 
 EXIT_FAILED, EXIT_USAGE = 1, 2
 
@@ -40,24 +39,21 @@ class InspectError(Exception):
 
 
 # --- finding the run -----------------------------------------------------------------------
-def runs(graph: str | None) -> list[dict[str, Any]]:
-    """Active runs' processes on this host (of graph `graph`, if given)."""
-    found = [r for r in control.active_runs() if graph is None or r.get("graph") == graph]
-    if not found:
-        where = f" of graph {graph!r}" if graph else ""
-        raise InspectError(f"no run{where} is active on this host (start one: rvdslam run ...)")
-    return found
-
-
 def one_graph(graph: str | None) -> tuple[str, list[dict[str, Any]]]:
-    """The graph name of the only active run (or the one asked for) and its processes."""
-    procs = runs(graph)
-    names = sorted({str(p.get("graph")) for p in procs})
-    if len(names) > 1:
-        raise InspectError(
-            f"several runs are active ({', '.join(names)}): choose one with --graph", EXIT_USAGE
-        )
-    return names[0], procs
+    """The id of the only active run (or the one `graph` names: run id or graph name) and its
+    processes."""
+    entries = active.entries()
+    try:
+        run = control.choose(control.group_runs(entries), graph, "on this host")
+    except control.RunChoiceError as exc:
+        raise InspectError(str(exc), exc.code) from exc
+    except keys.NameRefused as exc:
+        raise InspectError(str(exc), EXIT_USAGE) from exc
+    return run, [e for e in entries if e.get("run") == run]
+
+
+def _control_session(procs: list[dict[str, Any]]) -> Any:
+    return open_session([], [e for p in procs for e in (p.get("control") or [])], shm=False)
 
 
 def split_topic(topic: str) -> tuple[str, str]:
@@ -122,9 +118,9 @@ def _status_samples(graph: str, procs: list[dict[str, Any]], seconds: float) -> 
                 (float(s.get("time", time.time())), dict(s.get("outputs") or {}))
             )
 
-    session = control.client_session([e for p in procs for e in (p.get("control") or [])])
+    session = _control_session(procs)
     try:
-        sub = session.declare_subscriber(status_key(graph, "*"), store)
+        sub = session.declare_subscriber(keys.status(graph), store)
         time.sleep(seconds)
         sub.undeclare()
     finally:
@@ -191,7 +187,7 @@ class Tap:
         self.cond = threading.Condition()
         self.items: list[tuple[float, Any, dict[str, Any]]] = []
         self.ended = False
-        self.sub = self.session.declare_subscriber(data_key(graph, node, port), self._on)
+        self.sub = self.session.declare_subscriber(keys.data(graph, node, port), self._on)
 
     def _on(self, sample: Any) -> None:
         try:
@@ -284,12 +280,12 @@ def param(graph: str | None, op: str, target: str, value: str | None) -> int:
     if (op == "set") != (value is not None):
         raise InspectError("param set needs a VALUE, param get takes none", EXIT_USAGE)
     graph_name, procs = one_graph(graph)
-    session = control.client_session([e for p in procs for e in (p.get("control") or [])])
+    session = _control_session(procs)
     try:
         payload = live_params.request(op, name, value)
         replies = [
             json.loads(r.ok.payload.to_string())
-            for r in session.get(control.ctl_key(graph_name, node), payload=payload, timeout=5.0)
+            for r in session.get(keys.ctl(graph_name, node), payload=payload, timeout=5.0)
             if r.ok is not None
         ]
     finally:

@@ -1,7 +1,7 @@
 """Telemetry: each node's status published about once a second, and the live status table.
 
-Statuses travel as JSON on `rvdslam/<graph>/<node>/@status` over the control session.
-`rvdslam status` subscribes to them and shows a table of them:
+Statuses travel as JSON on `keys.status(run, node)` over the control session.
+`rvdslam status` subscribes to one run's and shows a table of them:
 state, messages in and out, rate, queue depth, drops, latency since capture, last error.
 """
 
@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from rvdslam.runtime import keys
 from rvdslam.runtime.bus import Inlet
 from rvdslam.runtime.lifecycle import NodeRunner
 from rvdslam.runtime.messages import Status
@@ -24,23 +25,20 @@ from rvdslam.runtime.messages import Status
 PERIOD_S = 1.0
 
 
-def status_key(graph: str, node: str) -> str:
-    return f"rvdslam/{graph}/{node}/@status"
-
-
 class Publisher:
     """Publishes every local node's status once a second (and once more on close)."""
 
-    def __init__(self, session: zenoh.Session, graph: str, runners: dict[str, NodeRunner]) -> None:
-        self.runners = runners
-        self._pubs = {n: session.declare_publisher(status_key(graph, n)) for n in runners}
+    def __init__(self, session: zenoh.Session, run: str, runners: dict[str, NodeRunner]) -> None:
+        self.run, self.runners = run, runners
+        self._pubs = {n: session.declare_publisher(keys.status(run, n)) for n in runners}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="telemetry", daemon=True)
         self._thread.start()
 
     def publish(self) -> None:
         for name, runner in self.runners.items():
-            self._pubs[name].put(json.dumps({**runner.status(), "time": time.time()}))
+            status = {"run": self.run, **runner.status(), "time": time.time()}
+            self._pubs[name].put(json.dumps(status))
 
     def _loop(self) -> None:
         while not self._stop.wait(PERIOD_S):
@@ -57,9 +55,9 @@ class Publisher:
 class Feed:
     """Turns every node's published status into `Status` messages for an `@telemetry` input."""
 
-    def __init__(self, session: zenoh.Session, graph: str, inlet: Inlet) -> None:
+    def __init__(self, session: zenoh.Session, run: str, inlet: Inlet) -> None:
         self.inlet = inlet
-        self._sub = session.declare_subscriber(status_key(graph, "*"), self._on_status)
+        self._sub = session.declare_subscriber(keys.status(run), self._on_status)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
@@ -74,10 +72,10 @@ class Feed:
         self._sub.undeclare()
 
 
-def collect(session: zenoh.Session, graph: str | None, seconds: float) -> dict[str, dict[str, Any]]:
-    """Latest status of every node heard from within `seconds`."""
+def collect(session: zenoh.Session, run: str, seconds: float) -> dict[str, dict[str, Any]]:
+    """Latest status of every node of one run heard from within `seconds`, by node name."""
     latest: dict[str, dict[str, Any]] = {}
-    sub = session.declare_subscriber(status_key(graph or "*", "*"), lambda s: _store(latest, s))
+    sub = session.declare_subscriber(keys.status(run), lambda s: _store(latest, s))
     time.sleep(seconds)
     sub.undeclare()
     return latest
@@ -88,13 +86,13 @@ def _store(latest: dict[str, dict[str, Any]], sample: zenoh.Sample) -> None:
         status = json.loads(sample.payload.to_string())
     except ValueError:
         return
-    graph = str(sample.key_expr).split("/")[1]
-    latest[f"{graph}/{status.get('node')}"] = status
+    run, node, _ = keys.parse(str(sample.key_expr))
+    latest[node] = {**status, "run": run}
 
 
-def table(statuses: dict[str, dict[str, Any]]) -> Table:
-    """The status table: a row per node."""
-    t = Table(title="rvdslam nodes", expand=False)
+def table(statuses: dict[str, dict[str, Any]], run: str = "") -> Table:
+    """The status table of one run: a row per node."""
+    t = Table(title=f"rvdslam run {run}".rstrip(), expand=False)
     for col in (
         "node",
         "type",
@@ -132,15 +130,15 @@ def table(statuses: dict[str, dict[str, Any]]) -> Table:
     return t
 
 
-def watch(session: zenoh.Session, graph: str | None, console: Console | None = None) -> None:
-    """Show the live table until Ctrl-C."""
+def watch(session: zenoh.Session, run: str, console: Console | None = None) -> None:
+    """Show one run's live table until Ctrl-C."""
     latest: dict[str, dict[str, Any]] = {}
-    sub = session.declare_subscriber(status_key(graph or "*", "*"), lambda s: _store(latest, s))
+    sub = session.declare_subscriber(keys.status(run), lambda s: _store(latest, s))
     try:
-        with Live(table(latest), console=console, refresh_per_second=2) as live:
+        with Live(table(latest, run), console=console, refresh_per_second=2) as live:
             while True:
                 time.sleep(0.5)
-                live.update(table(latest))
+                live.update(table(latest, run))
     except KeyboardInterrupt:
         pass
     finally:

@@ -24,6 +24,18 @@ os.environ["PYTHONPATH"] = os.pathsep.join(
 )
 
 
+@pytest.fixture(autouse=True)
+def private_state(
+    tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch
+) -> Path:
+    """Each test's runs list themselves in a state folder of its own (XDG_RUNTIME_DIR, 0700),
+    so `ctl`/`status` in one test never see the runs of tests running at the same time."""
+    path = tmp_path_factory.mktemp("xdg")
+    path.chmod(0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(path))
+    return path
+
+
 def write_graph(tmp_path: Path, text: str, name: str = "graph.yaml") -> Path:
     path = tmp_path / name
     path.write_text(text)

@@ -6,7 +6,7 @@ import json
 import time
 from pathlib import Path
 
-from rvdslam.runtime.control import client_session, send_command
+from rvdslam.runtime.control import open_run, send_command
 from tests.conftest import read_summary, rvdslam, spawn, write_graph
 
 GRAPH = """\
@@ -35,11 +35,11 @@ def test_pause_resume_reset_answered_while_saturated(tmp_path: Path) -> None:
     try:
         partial = out / "seen.json.partial"
         _wait_for(lambda: partial.exists() and len(partial.read_text().split()) > 5, what="frames")
-        session = client_session()
+        session, run = open_run("ctl-test")
 
         def cmd(node: str, c: str) -> dict:
             # the deadline of one second is the requirement: no reply within it fails the test
-            replies = send_command(node, c, graph="ctl-test", timeout=1.0, session=session)
+            replies = send_command(node, c, run=run, timeout=1.0, session=session)
             assert len(replies) == 1, f"{c}: {replies}"
             return replies[0]
 
@@ -63,8 +63,9 @@ def test_pause_resume_reset_answered_while_saturated(tmp_path: Path) -> None:
         assert reply["applied"] and reply["ok"]
         assert cmd("sink", "status")["resets"] == 1
         # the CLI answers too
-        res = rvdslam("ctl", "sink", "status", "--graph", "ctl-test", timeout=20)
+        res = rvdslam("ctl", "sink", "status", "--run", "ctl-test", timeout=20)
         assert res.returncode == 0 and json.loads(res.stdout)["node"] == "sink"
+        assert json.loads(res.stdout)["run"] == run and run.startswith("ctl-test-")
         # stopping the source ends the stream: the graph drains and exits cleanly
         assert cmd("cam", "stop")["ok"]
         session.close()
@@ -81,9 +82,9 @@ def test_pause_resume_reset_answered_while_saturated(tmp_path: Path) -> None:
 
 
 def test_ctl_without_a_run_says_what_to_do() -> None:
-    res = rvdslam("ctl", "no-such-node", "pause", "--graph", "no-such-graph", timeout=30)
+    res = rvdslam("ctl", "no-such-node", "pause", "--run", "no-such-graph", timeout=30)
     assert res.returncode == 1
-    assert "no running node 'no-such-node' answered" in res.stderr
+    assert "no run matching 'no-such-graph' is active on this host" in res.stderr
 
 
 STOP_GRAPH = """\
@@ -101,14 +102,18 @@ def test_stop_ends_a_processor_and_the_run_drains(tmp_path: Path) -> None:
     try:
         partial = out / "seen.json.partial"
         _wait_for(lambda: partial.exists() and len(partial.read_text().split()) > 5, what="frames")
-        replies = send_command("relay", "stop", graph="ctl-stop", timeout=1.0)
+        session, run = open_run("ctl-stop")
+        replies = send_command("relay", "stop", run=run, session=session, timeout=1.0)
         assert replies and replies[0]["ok"]
         # the relay finishes and ends its stream; the sink drains it; the source is told to stop
         _wait_for(
-            lambda: send_command("relay", "status", graph="ctl-stop")[0]["state"] == "stopped",
+            lambda: (
+                send_command("relay", "status", run=run, session=session)[0]["state"] == "stopped"
+            ),
             what="relay stopped",
         )
-        send_command("cam", "stop", graph="ctl-stop", timeout=1.0)
+        send_command("cam", "stop", run=run, session=session, timeout=1.0)
+        session.close()
         assert proc.wait(timeout=60) == 0, proc.stderr.read()
     finally:
         if proc.poll() is None:

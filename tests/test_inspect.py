@@ -138,7 +138,7 @@ def test_inspection_verbs_and_a_live_param_on_a_running_graph(live_run) -> None:
 def test_verbs_without_a_run_say_so(tmp_path: Path) -> None:
     name = f"absent-{uuid.uuid4().hex[:6]}"
     res = rvdslam("echo", "camera/frames", "--graph", name)
-    assert res.returncode == 1 and f"no run of graph {name!r} is active" in res.stderr
+    assert res.returncode == 1 and f"no run matching {name!r} is active" in res.stderr
     res = rvdslam("echo", "camera", "--graph", name)
     assert res.returncode == 2 and "give one topic as NODE/PORT" in res.stderr
     res = rvdslam("param", "set", "box", "1", "--graph", name)

@@ -12,7 +12,7 @@ GRAPH = """\
 name: telemetry-test
 mode: realtime
 nodes:
-  cam: {type: "tests.nodes:FrameSource", params: {count: 150, rate_hz: 25}}
+  cam: {type: "tests.nodes:FrameSource", params: {count: 1500, rate_hz: 25}}
   sink: {type: "tests.nodes:SlowSink", inputs: {frames: cam/frames}}
   watcher: {type: "tests.nodes:StatusRecorder", inputs: {status: "@telemetry", frames: cam/frames}}
 """
@@ -23,17 +23,19 @@ def test_status_table_and_telemetry_input(tmp_path: Path) -> None:
     proc = spawn("run", str(write_graph(tmp_path, GRAPH)), "--out", str(out))
     try:
         time.sleep(1.5)
-        res = rvdslam("status", "--once", "--json", "--graph", "telemetry-test", timeout=30)
+        res = rvdslam("status", "--once", "--json", "--run", "telemetry-test", timeout=30)
         assert res.returncode == 0, res.stderr
         statuses = json.loads(res.stdout)
-        assert {"telemetry-test/cam", "telemetry-test/sink", "telemetry-test/watcher"} <= set(
-            statuses
-        )
-        assert statuses["telemetry-test/cam"]["state"] in ("running", "stopped")
+        assert {"cam", "sink", "watcher"} <= set(statuses)
+        assert statuses["cam"]["run"].startswith("telemetry-test-")
+        assert statuses["cam"]["state"] in ("running", "stopped")
         for key in ("in", "out", "rate_hz", "queue", "drops", "latency_ms", "error"):
-            assert key in statuses["telemetry-test/sink"]
-        table = rvdslam("status", "--once", "--graph", "telemetry-test", timeout=30)
-        assert "telemetry-test/sink" in table.stdout and "rate Hz" in table.stdout
+            assert key in statuses["sink"]
+        table = rvdslam("status", "--once", "--run", "telemetry-test", timeout=30)
+        assert "sink" in table.stdout and "rate Hz" in table.stdout
+        assert statuses["cam"]["run"] in table.stdout
+        stop = rvdslam("ctl", "cam", "stop", "--run", "telemetry-test", timeout=30)
+        assert stop.returncode == 0, stop.stderr
         assert proc.wait(timeout=60) == 0, proc.stderr.read()
     finally:
         if proc.poll() is None:
