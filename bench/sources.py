@@ -1,6 +1,7 @@
-"""Frames per second of the sources: tum_reader from disk, scenario rendering at 512x424.
+"""Frames per second of the sources: tum_reader from disk, scenario rendering at 512x424,
+RealSense playback, and the recorder's sustained write rate.
 
-    .venv/bin/python bench/sources.py [--frames 60] [--repeat 2] [--targets]
+    .venv/bin/python bench/sources.py [--frames 60] [--repeat 2] [--targets] [--sensors-only]
 
 One line per figure: `name value unit [ratio vs peer]`. The render rate is also given as a
 ratio to the raw `RaycastingScene.cast_rays` call on the same rays and scene (the floor any
@@ -94,12 +95,90 @@ def window_cast_fps(frames: int) -> tuple[float, int]:
     return frames / (time.perf_counter() - t0), (v1 - v0) * (u1 - u0)
 
 
+def realsense_playback_fps(
+    width: int, height: int, frames: int, align: str, compress: bool
+) -> float:
+    """Frames per second of the realsense node playing a depth+colour .db3 as fast as taken
+    (the SDK's playback, stamp matching, alignment, conversion). The recording is written by
+    librealsense from the shipped scenario frames resized to `width`x`height`, with or
+    without the recorder's compression (on by default in the SDK)."""
+    import tempfile
+
+    import cv2
+
+    from rvdslam.nodes.drivers.realsense import RealSense
+    from rvdslam.nodes.drivers.realsense_synth import Camera, Frame, write_recording
+
+    source = [e["frames"] for e in TumReader(path=str(SHIPPED), stop=20).generate()]
+    size = (width, height)
+    shots = [
+        Frame(
+            cv2.resize(f.depth, size, interpolation=cv2.INTER_NEAREST),
+            cv2.resize(f.color, size, interpolation=cv2.INTER_AREA),
+        )
+        for f in source
+    ]
+    cam = Camera((0.95 * width, 0.95 * width, width / 2, height / 2))
+    stream = (
+        Frame(shots[k % len(shots)].depth, shots[k % len(shots)].color, stamp_ms=1e3 + k * 1e3 / 30)
+        for k in range(frames)
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        path = write_recording(f"{tmp}/take.db3", stream, cam, cam, size=size, compress=compress)
+        node = RealSense(path=str(path), realtime_playback=False, align=align)
+        t0 = time.perf_counter()
+        n = sum(1 for _ in node.generate())
+        fps = n / (time.perf_counter() - t0)
+        node.close()
+    if n != frames:
+        raise RuntimeError(f"played {n} of {frames} frames")
+    return fps
+
+
+def recorder_fps(frames: int) -> float:
+    """Frames per second the recorder sustains writing 512x424 RGB-D PNGs (the shipped scenario
+    frames, cycled, so the PNG encoder sees real content)."""
+    import tempfile
+
+    from rvdslam.nodes.sinks.recorder import Recorder
+    from rvdslam.runtime.node import NodeContext
+
+    source = [e["frames"] for e in TumReader(path=str(SHIPPED), stop=20).generate()]
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Recorder(context=NodeContext(out_dir=Path(tmp)), path="rec")
+        t0 = time.perf_counter()
+        for k in range(frames):
+            rec.process("frames", source[k % len(source)].replace(seq=k, stamp=k / 60.0))
+        rec.finish()
+        fps = frames / (time.perf_counter() - t0)
+        rec.close()
+        written = len((Path(tmp) / "rec" / "depth.txt").read_text().splitlines()) - 2
+    if written != frames:
+        raise RuntimeError(f"recorder wrote {written} of {frames} frames")
+    return fps
+
+
+def sensor_figures(frames: int) -> None:
+    for w, h in ((640, 480), (848, 480)):
+        for compress in (True, False):
+            for align in ("depth_to_color", "none"):
+                fps = realsense_playback_fps(w, h, frames, align, compress)
+                tag = f"{w}x{h}_{align}_{'compressed' if compress else 'raw'}"
+                print(f"realsense_playback_{tag}_fps {fps:.1f} Hz {fps / 90:.2f}x goal 90 Hz")
+    fps = recorder_fps(frames)
+    print(f"recorder_512x424_rgbd_fps {fps:.1f} Hz {fps / 60:.2f}x goal 60 Hz (no frame dropped)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60, help="frames to render per figure")
     ap.add_argument("--repeat", type=int, default=2, help="passes over each recording (best)")
     ap.add_argument("--targets", action="store_true", help="also every library target's rate")
+    ap.add_argument("--sensors-only", action="store_true", help="only RealSense and recorder")
     args = ap.parse_args()
+    sensor_figures(max(args.frames, 120))
+    if args.sensors_only:
+        return
     for name, path in (("redkitchen50", REDKITCHEN), ("scenario_arc", SHIPPED)):
         if path.is_dir():
             fps, n = reader_fps(path, args.repeat)
