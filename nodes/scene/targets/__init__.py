@@ -38,7 +38,7 @@ TARGETS: dict[str, Target] = {
         Target("geo", satellite_mesh, "GEO satellite mock-up: bus, two wings, dish (1.0 m span)",
                (0.45, 0.85, 1.0), "asymmetric details on every face: the reference"),
         Target("upper_stage", upper_stage_mesh, "rocket upper stage: cylinder and nozzle (1.0 m)",
-               (1.0, 0.98, 0.25), "near-symmetric: roll about its axis barely observable"),
+               (0.25, 0.98, 1.0), "near-symmetric: end-on, roll about its axis barely observable"),
         Target("cubesat", cubesat_mesh, "6U cubesat with two deployed wings (1.0 m span)",
                (0.5, 0.8, 1.0), "small bus, thin panels seen edge-on twice a turn"),
         Target("box_wing", box_wing_mesh, "box-wing satellite: one wing, antenna boom (1.0 m)",
