@@ -59,13 +59,20 @@ class PosedFrame(RGBDFrame):
 
 @dataclass(kw_only=True)
 class Pose(Message):
-    """A 4x4 `T_map_camera` estimate with optional 6x6 covariance (x y z rx ry rz)."""
+    """A 4x4 `T_map_camera` estimate with optional 6x6 covariance (x y z rx ry rz).
+
+    `degenerate`: the view left some motion direction unconstrained, where the tracker's
+    motion model carried the pose; `information`: 6x6 information of the frame's motion
+    (x y z rx ry rz, current camera frame), if the tracker measured it.
+    """
 
     T: np.ndarray = field(default_factory=lambda: np.eye(4))
     covariance: np.ndarray | None = None
     tracking_ok: bool = True
     quality: float = float("nan")
     gt_pose: np.ndarray | None = None
+    degenerate: bool = False
+    information: np.ndarray | None = None
 
 
 @dataclass(kw_only=True)

@@ -10,6 +10,13 @@ tracked frame. A tracker that keeps a reference (a key frame, a local map) retur
 state it would commit in `Motion.pending`; `after_pose` gets that Motion back with whether
 the base accepted the estimate, and commits the state only then (no state hides in private
 attributes between the two calls).
+
+Between the two the base keeps the target's motion model honest: a constant-spin model
+(`rvdslam.nodes.lib.spin`) fitted to the accepted motions predicts each frame's motion, and
+in the directions the view does not constrain (eigen-analysis of the estimate's information
+matrix, `rvdslam.nodes.lib.degeneracy`) the prediction replaces the tracker's estimate, which
+is noise there. The frame is then reported `degenerate`; the spin axis and rate are in the
+summary.
 """
 
 from __future__ import annotations
@@ -20,8 +27,9 @@ from typing import Any, NamedTuple
 import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib import degeneracy, se3
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.spin import ConstantSpin
 from rvdslam.runtime.node import Emitted, Params, Processor
 
 
@@ -32,7 +40,9 @@ class Motion(NamedTuple):
     quality: float = float("nan")  # tracker-specific, documented by each tracker
     covariance: np.ndarray | None = None  # 6x6, order x y z rx ry rz
     pending: Any = None  # the tracker's state to commit in `after_pose` if the base accepts
-    information: np.ndarray | None = None  # 6x6 information of the estimate, x y z rx ry rz
+    # 6x6 information of the estimate: of delta in T_prev_curr @ exp(delta) (x y z rx ry rz,
+    # current camera frame); None: the base takes the point-to-plane information of the view
+    information: np.ndarray | None = None
 
 
 class TrackerParams(Params):
@@ -42,12 +52,29 @@ class TrackerParams(Params):
     max_jump_deg: float = Field(
         10.0, gt=0, description="rotation per frame above which a step is implausible [deg]"
     )
+    # Rendered 2 m views of every library target (end-on, 30 deg, side): the stage end-on
+    # (roll, 2.7e-4), the sphere (7e-5) and the cubesat face-on (8e-5) fall below 1e-3;
+    # every other view's weakest direction is above 2.7e-3 (the stage seen from the side).
+    degenerate_ratio: float = Field(
+        1e-3,
+        ge=0,
+        lt=1,
+        description="a direction whose information is below this fraction of the strongest "
+        "is unconstrained: the motion model's prediction is kept there (0: off) [1]",
+    )
+    motion_window: int = Field(
+        5, ge=1, description="accepted motions the constant-spin model averages [frames]"
+    )
+    information_stride: int = Field(
+        4, ge=1, description="pixel step of the view's information matrix [px]"
+    )
 
 
 class Tracker(Processor):
     """Base of every tracker: frames in, poses and posed frames out."""
 
     Params = TrackerParams
+    constrains_motion = True  # False: estimates are trusted as they are (ground truth)
     inputs = {"frames": RGBDFrame}
     outputs = {"poses": Pose, "frames": PosedFrame}
 
@@ -55,6 +82,8 @@ class Tracker(Processor):
         self.T_map_camera = np.eye(4)
         self.frames_seen = 0
         self.frames_lost = 0
+        self.frames_degenerate = 0
+        self.spin = ConstantSpin(getattr(self.params, "motion_window", 1))
 
     def estimate(self, frame: RGBDFrame) -> Motion:
         """Camera motion from the previous frame to this one (first frame: identity)."""
@@ -64,10 +93,15 @@ class Tracker(Processor):
         motion = self.estimate(msg)
         self.frames_seen += 1
         ok = motion.T_prev_curr is not None and self._plausible(motion.T_prev_curr)
+        degenerate = False
         if ok:
+            if self.constrains_motion and self.params.degenerate_ratio > 0:
+                motion, degenerate = self._constrain(msg, motion)
             self.T_map_camera = self.T_map_camera @ motion.T_prev_curr
+            self.spin.update(motion.T_prev_curr, msg.stamp, self.T_map_camera)
         else:
             self.frames_lost += 1
+        self.frames_degenerate += degenerate
         self.after_pose(msg, ok, motion)
         T = self.T_map_camera.copy()
         pose = Pose(
@@ -78,15 +112,38 @@ class Tracker(Processor):
             tracking_ok=ok,
             quality=float(motion.quality),
             gt_pose=msg.gt_pose,
+            degenerate=degenerate,
+            information=motion.information,
         )
         fields = {f.name: getattr(msg, f.name) for f in dataclasses.fields(RGBDFrame)}
         posed = PosedFrame(**fields, pose=T, tracking_ok=ok, quality=float(motion.quality))
         return {"poses": pose, "frames": posed}
 
+    def _constrain(self, frame: RGBDFrame, motion: Motion) -> tuple[Motion, bool]:
+        """The motion with the spin model's prediction in the directions the view leaves
+        unconstrained, its information filled in; True if there were such directions."""
+        p = self.params
+        info = motion.information
+        depth = frame.depth_m()
+        if info is None:
+            info = degeneracy.surface_information(depth, frame.K, p.information_stride)
+        motion = motion._replace(information=info)
+        if not self.spin.ready:
+            return motion, False
+        pivot, lever = degeneracy.view_extent(depth, frame.K, p.information_stride)
+        constraint = degeneracy.analyse(info, pivot, lever, p.degenerate_ratio)
+        if not constraint.degenerate:
+            return motion, False
+        T_pred = self.spin.predict(frame.stamp)
+        T = degeneracy.keep_prediction(T_pred, motion.T_prev_curr, constraint)
+        return motion._replace(T_prev_curr=T), True
+
     def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Called after each frame with `self.T_map_camera` now its pose; `ok` False if lost.
 
-        `motion` is what `estimate` returned for this frame (its `pending` state included).
+        `motion` is what `estimate` returned for this frame (its `pending` state included),
+        its `T_prev_curr` the motion the base accepted (the motion model's in degenerate
+        directions): a tracker's state follows `self.T_map_camera`, not its own estimate.
         Trackers with a reference frame or local map update it here, so an estimate the
         base rejected (an implausible jump) never becomes the reference.
         """
@@ -99,10 +156,12 @@ class Tracker(Processor):
             and np.degrees(se3.rotation_angle(T)) <= p.max_jump_deg
         )
 
-    def summary(self) -> dict[str, float]:
+    def summary(self) -> dict[str, Any]:
         lost = self.frames_lost / self.frames_seen if self.frames_seen else 0.0
         return {
             "frames_tracked": self.frames_seen,
             "frames_lost": self.frames_lost,
             "lost_fraction": lost,
+            "frames_degenerate": self.frames_degenerate,
+            **self.spin.summary(),
         }

@@ -27,6 +27,7 @@ class GroundTruth(Tracker):
     """
 
     Params = GroundTruthParams
+    constrains_motion = False  # ground truth needs no motion model
 
     def setup(self) -> None:
         super().setup()

@@ -125,11 +125,13 @@ class KissIcp(Tracker):
         kiss, reg = self.pipeline, motion.pending
         if ok and reg is not None:
             self.consecutive_lost = 0
+            # The accepted pose (the motion model's where the view is degenerate).
+            pose = np.linalg.inv(self.T_map_kiss) @ self.T_map_camera
             if not kiss.local_map.empty():
                 kiss.adaptive_threshold.update_model_deviation(reg.deviation)
-                kiss.last_delta = se3.inv(kiss.last_pose) @ reg.pose
-            kiss.local_map.update(reg.downsampled, reg.pose)
-            kiss.last_pose = reg.pose
+                kiss.last_delta = se3.inv(kiss.last_pose) @ pose
+            kiss.local_map.update(reg.downsampled, pose)
+            kiss.last_pose = pose
             return
         self.consecutive_lost += 1
         if self.consecutive_lost >= self.params.reanchor_after and reg is not None:

@@ -35,6 +35,7 @@ import open3d as o3d
 import open3d.core as o3c
 from pydantic import Field
 
+from rvdslam.nodes.lib import camera
 from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.lib.serial import open3d_serial
 from rvdslam.nodes.lib.tsdf_volume import Intrinsics, Raycast, TsdfVolume, VolumeParams
@@ -78,14 +79,6 @@ def _span(lo: int, hi: int, margin: int, step: int, size: int) -> tuple[int, int
     return lo, lo + length
 
 
-def _vertex_map(z: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """HxWx3 float32 camera-frame points of a depth image in metres (NaN where invalid)."""
-    h, w = z.shape
-    x = (np.arange(w, dtype=np.float32) - np.float32(K[0, 2])) / np.float32(K[0, 0])
-    y = (np.arange(h, dtype=np.float32) - np.float32(K[1, 2])) / np.float32(K[1, 1])
-    return np.stack([x[None, :] * z, y[:, None] * z, z], axis=-1)
-
-
 def _smooth_depth(depth: np.ndarray, max_diff: float) -> np.ndarray:
     """3x3 Gaussian of the valid depth (0 = invalid), NaN where invalid; a pixel whose
     smoothed depth moves by more than `max_diff` (a depth edge) keeps its own."""
@@ -96,17 +89,6 @@ def _smooth_depth(depth: np.ndarray, max_diff: float) -> np.ndarray:
     out = np.where(np.abs(smooth - depth) <= max_diff, smooth, depth)
     out[valid == 0] = np.nan
     return out.astype(np.float32, copy=False)
-
-
-def _normal_map(vertex: np.ndarray) -> np.ndarray:
-    """Unit normals of a vertex map by central differences (NaN at borders and holes)."""
-    normal = np.full_like(vertex, np.nan)
-    du = vertex[1:-1, 2:] - vertex[1:-1, :-2]
-    dv = vertex[2:, 1:-1] - vertex[:-2, 1:-1]
-    n = np.cross(du, dv)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        normal[1:-1, 1:-1] = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    return normal
 
 
 class ModelTrackerParams(TrackerParams, VolumeParams):
@@ -275,9 +257,9 @@ class ModelTracker(Tracker):
             for level, iterations in enumerate(p.icp_iterations):
                 s = 2 ** (levels - 1 - level)  # coarse pixel (v, u) sits on fine (s v, s u)
                 K = np.array([[fx / s, 0, cx / s], [0, fy / s, cy / s], [0, 0, 1.0]])
-                source = o3c.Tensor(_vertex_map(z[::s, ::s], K))
-                tv = _vertex_map(model[::s, ::s], K)
-                tn = o3c.Tensor(_normal_map(tv))
+                source = o3c.Tensor(camera.vertex_map(z[::s, ::s], K))
+                tv = camera.vertex_map(model[::s, ::s], K)
+                tn = o3c.Tensor(camera.normal_map(tv))
                 tv = o3c.Tensor(tv)
                 Kt = o3c.Tensor(K)
                 previous = (0.0, 1.0)

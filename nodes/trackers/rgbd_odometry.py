@@ -56,10 +56,9 @@ class RgbdOdometryParams(TrackerParams):
 
 
 class _Aligned(NamedTuple):
-    """A frame's images and its alignment, made the reference in `after_pose` if due."""
+    """A frame's images and its fitness, made the reference in `after_pose` if due."""
 
     image: o3d.t.geometry.RGBDImage
-    T_ref_curr: np.ndarray | None = None  # None: not aligned (tracking lost)
     fitness: float = float("nan")
 
 
@@ -102,7 +101,7 @@ class RgbdOdometry(Tracker):
             return Motion(None, quality=0.0)
         image = self._rgbd(frame)
         if self.ref is None:
-            return Motion(np.eye(4), quality=1.0, pending=_Aligned(image, np.eye(4), 1.0))
+            return Motion(np.eye(4), quality=1.0, pending=_Aligned(image, 1.0))
         T_prev_ref = np.linalg.inv(self.T_map_camera) @ self.T_map_ref
         guess = se3.inv(T_prev_ref) @ self.velocity  # T_ref_curr if the velocity holds
         method = self.params.method
@@ -133,10 +132,9 @@ class RgbdOdometry(Tracker):
         fitness = min(1.0, float(result.fitness) * frame.depth.size / max(valid, 1))
         self.last_rmse = float(result.inlier_rmse)
         if fitness < self.params.min_fitness:
-            return Motion(None, quality=fitness, pending=_Aligned(image, None, fitness))
+            return Motion(None, quality=fitness, pending=_Aligned(image, fitness))
         T_ref_curr = result.transformation.numpy()
-        pending = _Aligned(image, T_ref_curr, fitness)
-        return Motion(T_prev_ref @ T_ref_curr, quality=fitness, pending=pending)
+        return Motion(T_prev_ref @ T_ref_curr, quality=fitness, pending=_Aligned(image, fitness))
 
     def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Keep the velocity of an accepted frame; make the frame the reference when due."""
@@ -144,7 +142,7 @@ class RgbdOdometry(Tracker):
         if ok:
             self.velocity = motion.T_prev_curr
             self.consecutive_lost = 0
-            T = aligned.T_ref_curr
+            T = se3.inv(self.T_map_ref) @ self.T_map_camera  # the accepted T_ref_curr
             new_ref = (
                 self.ref is None
                 or p.reference == "frame"
