@@ -20,10 +20,10 @@ from typing import Any
 from rich.console import Console
 from rich.markup import escape
 
+from rvdslam.runtime.exits import EXIT_USAGE
 from rvdslam.runtime.graph import Graph, GraphError, load_graph
 from rvdslam.runtime.package import package_version
 
-EXIT_USAGE = 2
 console = Console(stderr=True, highlight=False, soft_wrap=True)
 log = logging.getLogger("rvdslam")
 
@@ -48,16 +48,22 @@ def command_help(ep: EntryPoint) -> str:
     return doc.strip().splitlines()[0].rstrip(".") if doc.strip() else ""
 
 
-def _graph_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("graph", help="graph file (YAML), e.g. graphs/default.yaml")
+def add_overrides(p: argparse.ArgumentParser, help: str | None = None) -> None:
+    """The `--set NODE.KEY=VALUE` option (repeatable) into `args.overrides`."""
     p.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="NODE.KEY=VALUE",
-        help="override a param (NODE.PARAM=VALUE) or a node's type (NODE.type=OTHER); repeatable",
+        help=help
+        or "override a param (NODE.PARAM=VALUE) or a node's type (NODE.type=OTHER); repeatable",
     )
+
+
+def _graph_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("graph", help="graph file (YAML), e.g. graphs/default.yaml")
+    add_overrides(p)
     p.add_argument(
         "--mode",
         choices=("lossless", "realtime"),
@@ -180,16 +186,6 @@ def build_parser() -> argparse.ArgumentParser:
     _run_args(p)
     p.add_argument("--once", action="store_true", help="print one table and exit")
     p.add_argument("--json", action="store_true", help="with --once: JSON instead of a table")
-
-    from rvdslam.runtime.sweep import add_arguments as add_sweep_arguments
-
-    p = sub.add_parser(
-        "sweep",
-        help="run a graph over a grid of params: results.csv, table, plots",
-        description="Run every combination of a grid of params, each as its own "
-        "lossless run; resumable; writes results.csv, results.md and plots.",
-    )
-    add_sweep_arguments(p)
 
     for name, ep in sorted(plugin_commands().items()):
         first = command_help(ep)
@@ -458,12 +454,6 @@ def cmd_status(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    from rvdslam.runtime.sweep import run_sweep_cli
-
-    return run_sweep_cli(args)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ import zenoh
 
 from rvdslam.runtime import active, control, keys, telemetry
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from rvdslam.runtime.fingerprint import differences, fingerprint
 from rvdslam.runtime.graph import TELEMETRY, Graph, NodeSpec
 from rvdslam.runtime.lifecycle import NodeRunner, State
@@ -35,8 +36,6 @@ from rvdslam.runtime.node import NodeContext, Source
 from rvdslam.runtime.progress import RunProgress
 
 log = logging.getLogger("rvdslam")
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 @dataclass
