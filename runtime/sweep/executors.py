@@ -77,7 +77,7 @@ class DaskExecutor:
     """Points as Dask tasks (`distributed`): a scheduler address, or a LocalCluster here."""
 
     def __init__(self, address: str | None = None, workers: int = 2) -> None:
-        from distributed import Client, Event
+        from distributed import Client, Event, as_completed
 
         self.cluster = None
         if address is None:
@@ -87,6 +87,7 @@ class DaskExecutor:
         self.event_name = f"rvdslam-sweep-cancel-{uuid.uuid4().hex}"
         self.event = Event(self.event_name, client=self.client)
         self.futures: dict[Any, tuple[PointJob, Path]] = {}
+        self.finished = as_completed(loop=self.client.loop)  # futures in the order they end
 
     def slots(self) -> int:
         return max(1, sum(self.client.nthreads().values()))
@@ -98,15 +99,13 @@ class DaskExecutor:
             job.graph_text = Path(job.graph).read_text()
         fut = self.client.submit(run_on_worker, job, self.event_name, pure=False)
         self.futures[fut] = (job, out)
+        self.finished.add(fut)
 
     def pending(self) -> int:
         return len(self.futures)
 
     def next_done(self) -> tuple[PointJob, dict[str, Any]]:
-        from distributed import wait as dask_wait
-
-        done = dask_wait(list(self.futures), return_when="FIRST_COMPLETED").done
-        fut = next(iter(done))
+        fut = next(self.finished)
         job, out = self.futures.pop(fut)
         return job, self._collect(fut, job, out)
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rvdslam.runtime.files import write_text_atomic
 from rvdslam.runtime.sweep.summary import failure_cause, read_json
 
 POLL_S = 0.25  # how often a running point checks for a cancel request
@@ -46,9 +47,7 @@ def command(python: str, graph: str | Path, overrides: list[str], out: Path) -> 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write a JSON file atomically (a reader never sees half of it)."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=2, default=str))
 
 
 def _stop(proc: subprocess.Popen) -> int:

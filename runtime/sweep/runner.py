@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rvdslam.runtime.sweep.point import PointJob
+from rvdslam.runtime.sweep.point import PointJob, write_json
 
 if TYPE_CHECKING:
     from rvdslam.runtime.sweep.executors import PointExecutor
@@ -65,7 +65,9 @@ def drive(
                 attempts[job.slug] += 1
                 executor.submit(job, outs[job.slug])
                 continue
-            record["attempts"] = attempts[job.slug]
+            if attempts[job.slug] > 1:
+                record["attempts"] = attempts[job.slug]
+                write_json(outs[job.slug] / "point.json", record)
             on_done(job, record)
             if record["status"] == "interrupted":
                 raise KeyboardInterrupt
