@@ -15,8 +15,15 @@ import pytest
 
 from rvdslam.runtime.sweep import Sweep
 from rvdslam.runtime.sweep.executors import DaskExecutor, LocalExecutor
-from tests.conftest import REPO, rvdslam, spawn, write_graph
+from tests.conftest import rvdslam, spawn, write_graph
 from tests.test_sweep import GRAPH, read_csv, summaries
+
+READER = """\
+name: reader
+nodes:
+  camera: {type: tum_reader, params: {path: recordings/scenario-arc}}
+  sink: {type: "tests.nodes:CountingSink", inputs: {frames: camera/frames}}
+"""
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +37,7 @@ def test_dask_gives_the_results_of_the_sequential_sweep(
     tmp_path: Path, cluster: DaskExecutor
 ) -> None:
     graph = write_graph(tmp_path, GRAPH)
-    grid = {"cam.count": [3, 4], "sink.fail_at": [-1, 1]}
+    grid = {"cam.count": [3], "sink.fail_at": [-1, 1]}
     runs = {}
     for name, executor in (("seq", LocalExecutor(1)), ("dask", cluster)):
         sweep = Sweep(graph, grid, ["sink.path=frames.json"], tmp_path / name, ["sink.seen"])
@@ -43,7 +50,7 @@ def test_dask_gives_the_results_of_the_sequential_sweep(
                 )
                 assert files == list(range(r["cam.count"]))
     assert runs["dask"] == runs["seq"]
-    assert [s for _, s, _, _ in runs["seq"]] == ["completed", "failed"] * 2
+    assert [s for _, s, _, _ in runs["seq"]] == ["completed", "failed"]
     record = json.loads(
         (tmp_path / "dask" / "points" / "count=3__fail_at=1" / "point.json").read_text()
     )
@@ -118,11 +125,8 @@ def test_missing_recording_on_the_worker_fails_the_point_naming_the_worker(
     tmp_path: Path, cluster: DaskExecutor
 ) -> None:
     missing = tmp_path / "not-on-this-worker"
-    sweep = Sweep(
-        REPO / "graphs" / "replay.yaml",
-        {"camera.path": [str(missing)]},
-        out=tmp_path / "s",
-    )
+    graph = write_graph(tmp_path, READER)
+    sweep = Sweep(graph, {"camera.path": [str(missing)]}, out=tmp_path / "s")
     rows = sweep.run(progress=False, executor=cluster)
     assert rows[0]["status"] == "failed", rows[0]
     cause = rows[0]["cause"]

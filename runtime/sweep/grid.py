@@ -252,6 +252,16 @@ class Sweep:
 
         return rows(self)
 
+    def plots(self, rows: list[dict[str, Any]], chosen: list[tuple[str, str | None]]) -> list:
+        """The figures of the results: one per chosen metric against the first axis."""
+        from rvdslam.runtime.sweep.report import plot
+
+        return plot(self, rows, chosen)
+
+    def markdown_extra(self, rows: list[dict[str, Any]]) -> list[str]:
+        """Lines after the table (a search adds its best params)."""
+        return []
+
     def write_results(self) -> list[dict[str, Any]]:
         """Write results.csv, results.md and the plots; returns the rows."""
         from rvdslam.runtime.sweep.report import write_results

@@ -95,7 +95,7 @@ def write_results(sweep: Sweep) -> list[dict[str, Any]]:
     chosen = chosen_metrics(sweep, table)
     (sweep.out / "results.md").write_text(markdown(sweep, table, chosen))
     if sweep.metrics or any(r["_declared"] for r in table):  # not for the fallback rates
-        plot(sweep, table, chosen)
+        sweep.plots(table, chosen)
     return table
 
 
@@ -126,6 +126,8 @@ def markdown(sweep: Sweep, rows: list[dict[str, Any]], chosen: list[tuple[str, s
     missing = [m for m, c in chosen if c is None]
     if missing and any(r["status"] == "completed" for r in rows):
         lines += ["", "No column for: " + ", ".join(missing) + " (see results.csv)."]
+    extra = sweep.markdown_extra(rows)
+    lines += ["", *extra] if extra else []
     failed = [r for r in rows if r.get("cause")]
     if failed:
         lines += ["", "Failed points:", ""]
