@@ -97,13 +97,21 @@ def open_executor(args: argparse.Namespace):
 
 
 def interruptible() -> None:
-    """SIGTERM like Ctrl-C: the running points flush, the results are written."""
+    """Ctrl-C or SIGTERM stops the sweep between polls (the running points flush, the results
+    are written); a second one raises at once. A flag, not an exception from the handler: one
+    raised inside a library's `__del__` is swallowed (a Dask future's, seen in a test)."""
+    from rvdslam.runtime.sweep.runner import stop
 
-    def on_term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+    stop.clear()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, on_term)
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
 
 
 def report_outcome(rows: list[dict[str, Any]], out: Path, redo: bool) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 import uuid
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
@@ -22,7 +23,7 @@ SCHEDULER_ENV = "RVDSLAM_DASK_SCHEDULER"
 class PointExecutor(Protocol):
     def slots(self) -> int: ...  # how many points may run at once
     def submit(self, job: PointJob, out: Path) -> None: ...
-    def next_done(self) -> tuple[PointJob, dict[str, Any]]: ...  # blocks for one point
+    def next_done(self, timeout: float) -> tuple[PointJob, dict[str, Any]] | None: ...
     def pending(self) -> int: ...
     def cancel(self) -> None: ...  # stop every running point (they flush), drop queued ones
     def close(self) -> None: ...
@@ -46,8 +47,11 @@ class LocalExecutor:
     def pending(self) -> int:
         return len(self.futures)
 
-    def next_done(self) -> tuple[PointJob, dict[str, Any]]:
-        done, _ = wait(list(self.futures), return_when=FIRST_COMPLETED)
+    def next_done(self, timeout: float) -> tuple[PointJob, dict[str, Any]] | None:
+        """A finished point (job, record), or None after `timeout` s."""
+        done, _ = wait(list(self.futures), timeout, return_when=FIRST_COMPLETED)
+        if not done:
+            return None
         fut = next(iter(done))
         return self.futures.pop(fut), fut.result()
 
@@ -77,7 +81,7 @@ class DaskExecutor:
     """Points as Dask tasks (`distributed`): a scheduler address, or a LocalCluster here."""
 
     def __init__(self, address: str | None = None, workers: int = 2) -> None:
-        from distributed import Client, Event, as_completed
+        from distributed import Client, Event
 
         self.cluster = None
         if address is None:
@@ -87,7 +91,6 @@ class DaskExecutor:
         self.event_name = f"rvdslam-sweep-cancel-{uuid.uuid4().hex}"
         self.event = Event(self.event_name, client=self.client)
         self.futures: dict[Any, tuple[PointJob, Path]] = {}
-        self.finished = as_completed(loop=self.client.loop)  # futures in the order they end
 
     def slots(self) -> int:
         return max(1, sum(self.client.nthreads().values()))
@@ -99,13 +102,16 @@ class DaskExecutor:
             job.graph_text = Path(job.graph).read_text()
         fut = self.client.submit(run_on_worker, job, self.event_name, pure=False)
         self.futures[fut] = (job, out)
-        self.finished.add(fut)
 
     def pending(self) -> int:
         return len(self.futures)
 
-    def next_done(self) -> tuple[PointJob, dict[str, Any]]:
-        fut = next(self.finished)
+    def next_done(self, timeout: float) -> tuple[PointJob, dict[str, Any]] | None:
+        """A finished point (job, record), or None after `timeout` s."""
+        fut = next((f for f in self.futures if f.done()), None)
+        if fut is None:  # polled: a blocking wait here would swallow a Ctrl-C (seen in a test)
+            time.sleep(timeout)
+            return None
         job, out = self.futures.pop(fut)
         return job, self._collect(fut, job, out)
 

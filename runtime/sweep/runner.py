@@ -5,6 +5,7 @@ finished), and on Ctrl-C stop the running points (they flush) before re-raising.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,6 +17,8 @@ if TYPE_CHECKING:
     from rvdslam.runtime.sweep.grid import Point, Sweep
 
 ATTEMPTS = 2  # a point whose worker was lost or whose process was killed runs once more
+POLL_S = 0.2  # how often the loop looks at `stop` while points run
+stop = threading.Event()  # set by the command's SIGINT/SIGTERM handler: stop the sweep
 
 
 def retryable(record: dict[str, Any]) -> bool:
@@ -60,7 +63,12 @@ def drive(
                 executor.submit(job, out)
             if executor.pending() == 0:
                 return
-            job, record = executor.next_done()
+            got = executor.next_done(POLL_S)
+            if stop.is_set():
+                raise KeyboardInterrupt
+            if got is None:
+                continue
+            job, record = got
             if retryable(record) and attempts[job.slug] < ATTEMPTS:
                 attempts[job.slug] += 1
                 executor.submit(job, outs[job.slug])
