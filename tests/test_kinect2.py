@@ -62,7 +62,7 @@ def test_without_libfreenect2_nodes_check_and_run_say_what_to_install(tmp_path):
         tmp_path,
         "nodes:\n  cam: {type: kinect2}\n  rec: {type: recorder, inputs: {frames: cam/frames}}\n",
     )
-    for args in (("nodes", "kinect2"), ("check", str(graph)), ("run", str(graph))):
+    for args in (("nodes", "kinect2"), ("check", "graphs/live_kinect2.yaml"), ("run", str(graph))):
         r = rvdslam(*args, "--out", str(tmp_path / "run")) if args[0] == "run" else rvdslam(*args)
         out = r.stdout + r.stderr
         assert r.returncode == 2, (args, out)

@@ -171,6 +171,8 @@ nodes:
 """,
         "bad.yaml",
     )
+    r = rvdslam("check", "graphs/live_realsense.yaml")
+    assert r.returncode == 0, r.stdout + r.stderr
     r = rvdslam("run", str(bad), "--out", str(tmp_path / "bad"))
     assert r.returncode == 2, r.stdout + r.stderr
     assert "gone.db3: RealSense recording not found" in r.stdout + r.stderr

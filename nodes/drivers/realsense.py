@@ -54,8 +54,10 @@ class RealSense(Source):
     class Params(Params):
         path: str = Field("", description="recording (.db3/.bag) to play; empty: a live camera")
         serial: str = Field("", description="live camera's serial number (empty: the first)")
-        realtime_playback: bool = Field(
-            True, description="recording: at the recorded rate (else as fast as taken)"
+        realtime_playback: bool | None = Field(
+            None,
+            description="recording: at the recorded rate, or as fast as taken with every frame "
+            "(None: as the graph's mode, realtime or lossless)",
         )
         width: int = Field(640, ge=1, le=4096, description="live stream width [px]")
         height: int = Field(480, ge=1, le=4096, description="live stream height [px]")
@@ -104,7 +106,7 @@ class RealSense(Source):
             except RuntimeError as exc:
                 raise RecordingError(f"{path}: cannot play RealSense recording: {exc}") from None
             self.playback = dev.as_playback()
-            self.playback.set_real_time(p.realtime_playback)
+            self.playback.set_real_time(self._realtime())
             return dev
         devices = list(rs.context().query_devices())
         serials = [d.get_info(rs.camera_info.serial_number) for d in devices]
@@ -115,6 +117,10 @@ class RealSense(Source):
                 "(`rvdslam devices` lists every sensor)"
             )
         return devices[serials.index(p.serial) if p.serial else 0]
+
+    def _realtime(self) -> bool:
+        rt = self.params.realtime_playback
+        return self.ctx.mode == "realtime" if rt is None else rt
 
     def _start(self) -> None:
         """Open the device, pick its streams and start them into the frame queue."""
@@ -133,7 +139,7 @@ class RealSense(Source):
         # not started yet would be lost, so callbacks wait until every sensor is started
         self.queue: queue.Queue = queue.Queue(maxsize=8)
         self.gate, self.stopping = threading.Event(), False
-        self.blocking = bool(self.params.path) and not self.params.realtime_playback
+        self.blocking = bool(self.params.path) and not self._realtime()
         self.sensors = []
         for sensor, _ in chosen.values():
             if not any(sensor is s for s in self.sensors):
