@@ -41,3 +41,20 @@ def test_the_frame_keeps_its_kind_and_a_missing_ir_is_named():
         IrToColor().process("frames", RGBDFrame(seq=7, stamp=0, depth=ir))
     with pytest.raises(ValueError, match="low_pct"):
         IrToColor(low_pct=50, high_pct=40)
+
+
+def test_the_scenario_renders_an_ir_image_the_sun_does_not_touch():
+    from rvdslam.nodes.drivers.scenario import Scenario
+
+    scenario = Scenario(ir=True, frames=1, lighting="lab", noise=False)
+    lab = scenario.frame(0, labels=True)
+    sun = Scenario(ir=True, frames=1, lighting="sun_left", noise=False).frame(0)
+    assert lab.ir.dtype == np.uint16 and lab.ir.shape == lab.depth.shape
+    np.testing.assert_array_equal(lab.ir, sun.ir)  # active illumination: lighting plays no part
+    assert not np.array_equal(lab.color, sun.color)
+    target, cloth = lab.ir[scenario.last_labels == 1], lab.ir[scenario.last_labels == 2]
+    assert np.median(target) > 500  # 2 m: reflectivity x 20000 / z^2 of order 10^3
+    assert np.median(cloth) < np.median(target) / 5  # the black cloth behind stays dark
+    assert Scenario(frames=1).frame(0).ir is None  # off by default
+    off = IrToColor(enabled=False).process("frames", lab)["frames"]
+    np.testing.assert_array_equal(off.color, lab.color)

@@ -91,6 +91,7 @@ class Scenario(Source):
         cy: float = Field(202.2, description="principal point y [px]")
         depth_scale: float = Field(1000.0, gt=0, le=10000, description="depth units per metre")
         noise: bool = Field(True, description="Kinect v2-like depth and colour noise")
+        ir: bool = Field(False, description="also render the active-IR image (RGBDFrame.ir)")
         background: bool = Field(True, description="render the lab (stand, wall, floor)")
         seed: int = Field(0, ge=0, description="random seed (noise, MLI crinkles, debris)")
         target_path: str = Field(
@@ -128,6 +129,7 @@ class Scenario(Source):
             depth_scale=p.depth_scale,
             seed=p.seed,
             light_direction=p.sun_direction,
+            ir=p.ir,
         )
         if p.motion == "tumble":
             inertia = p.inertia or self.spec.inertia
@@ -175,6 +177,7 @@ class Scenario(Source):
             cx=p.cx,
             cy=p.cy,
             gt_pose=self.gt_pose(i),
+            ir=out.ir,
         )
         if labels:
             self.last_labels = out.label  # 0 miss, 1 target, 2 background

@@ -20,6 +20,9 @@ from rvdslam.nodes.lib.messages import RGBDFrame
 
 
 class IrToColorParams(FilterParams):
+    enabled: bool = Field(
+        True, description="False: pass frames through unchanged (colour vs IR in one sweep)"
+    )
     scaling: Literal["fixed", "percentile"] = Field(
         "fixed", description="fixed: full_scale for every frame; percentile: per frame"
     )
@@ -44,6 +47,8 @@ class IrToColor(ImageFilter):
     params: IrToColorParams
 
     def apply(self, msg: RGBDFrame) -> dict[str, Any]:
+        if not self.params.enabled:
+            return {}
         if msg.ir is None:
             raise ValueError(
                 f"frame {msg.seq} has no IR image: the source must deliver it (realsense "

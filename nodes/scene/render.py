@@ -77,6 +77,7 @@ class Rendered:
     depth: np.ndarray  # (H, W) uint16
     color: np.ndarray  # (H, W, 3) uint8 RGB
     label: np.ndarray | None = None  # (H, W) uint8: 0 miss, 1 target, 2 background
+    ir: np.ndarray | None = None  # (H, W) uint16 active-IR amplitude
 
 
 class Renderer:
@@ -108,6 +109,7 @@ class Renderer:
         mixed_fraction: float = 0.5,
         shadows: bool = True,
         light_direction: tuple[float, float, float] | None = None,
+        ir: bool = False,
     ) -> None:
         if lighting not in LIGHTING:
             raise ValueError(f"unknown lighting {lighting!r}; choose from {sorted(LIGHTING)}")
@@ -118,6 +120,7 @@ class Renderer:
         if max_range * depth_scale >= 65535:
             raise ValueError(f"max_range {max_range} m does not fit 16 bits at scale {depth_scale}")
         self.shadows = shadows
+        self.ir = ir
         # `light_direction` (towards the light, camera frame) moves the preset's sun
         ldir = np.asarray(light_direction or self.light.direction, dtype=float)
         if ldir.shape != (3,) or not np.linalg.norm(ldir) > 0:
@@ -292,6 +295,7 @@ class Renderer:
         n_px = self.w * self.h
         off = np.random.default_rng((self.seed, index)).integers(0, n_px, size=3)
         color = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+        ir = self._ir_image(z, normals, idx, index) if self.ir else None  # z before the noise
         depth = np.empty((self.h, self.w), dtype=np.uint16)
         _depth_kernel(
             z,
@@ -311,10 +315,24 @@ class Renderer:
             self.depth_scale,
             depth,
         )
-        return Rendered(depth, color, self._label[idx] if labels else None)
+        return Rendered(depth, color, self._label[idx] if labels else None, ir)
+
+    def _ir_image(self, z, normals, idx, index: int) -> np.ndarray:
+        """The time-of-flight camera's IR amplitude: lit by its own emitter, so no preset's sun
+        or lamp plays a part - reflectivity x cos(incidence) / z^2, the return strength the
+        depth noise model uses, with shot noise (std sqrt of the signal) when `noise` is on."""
+        hit = z < F32(1e30)
+        cos = np.abs(np.sum(normals * self._dir, axis=2))
+        zc = np.maximum(np.where(hit, z, 1.0), 0.1)
+        amp = np.where(hit, self._ir[idx] * cos / (zc * zc), 0.0) * IR_FULL_SCALE
+        if self.noise:
+            rng = np.random.default_rng((self.seed, index, 1))
+            amp = amp + np.sqrt(amp) * rng.standard_normal(amp.shape)
+        return np.clip(np.rint(amp), 0, 65535).astype(np.uint16)
 
 
 F32 = np.float32
+IR_FULL_SCALE = 20000.0  # amplitude of a reflectivity-1 surface facing the sensor 1 m away
 
 
 @numba.njit(cache=True)
