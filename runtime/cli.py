@@ -197,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    from rvdslam.runtime.runs import terminal_filter
+
+    for handler in logging.getLogger().handlers:  # run.log gets what the live display shows
+        handler.addFilter(terminal_filter)
     logging.getLogger("rvdslam").setLevel(logging.INFO)  # ours at INFO, libraries' at WARNING
     commands = plugin_commands()
     if argv and argv[0] in commands:  # they parse their own arguments (and --help)
@@ -338,8 +342,18 @@ def _print_outcome(out: Path, code: int) -> None:
         markup=False,
     )
     from rvdslam.runtime.results import metrics_table
+    from rvdslam.runtime.runs import FILE_ONLY
 
-    print(metrics_table(summary), end="", flush=True)  # the headline figures, last on stdout
+    table = metrics_table(summary)
+    print(table, end="", flush=True)  # the headline figures, last on stdout
+    log.info(  # and in run.log
+        "%s in %.1f s (exit %d)\n%s",
+        summary["status"],
+        summary["duration_s"],
+        code,
+        table,
+        extra={FILE_ONLY: True},
+    )
 
 
 def cmd_graphs(args: argparse.Namespace) -> int:
@@ -426,10 +440,18 @@ def cmd_ctl(args: argparse.Namespace) -> int:
             json.dumps(r)
             if args.cmd == "status"
             else f"{r.get('run')}/{r.get('node')}: {r.get('command', args.cmd)} -> "
-            f"{r.get('state')}"
+            f"{_state_after(args.cmd, r)}"
             + ("" if r.get("ok", True) else f" (not applied: {r.get('error', 'busy')})")
         )
     return 0 if all(r.get("ok", True) for r in replies) else 1
+
+
+def _state_after(cmd: str, reply: dict[str, Any]) -> str:
+    """The state a command leads to: a stop is graceful, so a running node is `stopping`."""
+    state = str(reply.get("state"))
+    if cmd == "stop" and state in ("running", "paused", "idle"):
+        return f"stopping (was {state}: a source ends its stream, the graph drains)"
+    return state
 
 
 def cmd_status(args: argparse.Namespace) -> int:

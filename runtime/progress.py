@@ -14,6 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from rvdslam.runtime.lifecycle import NodeRunner
 from rvdslam.runtime.node import Source
+from rvdslam.runtime.runs import FILE_ONLY
 
 log = logging.getLogger("rvdslam")
 
@@ -67,13 +68,13 @@ class RunProgress:
         if self._progress is not None:
             for n, r in self.sources.items():
                 self._progress.update(self._tasks[n], completed=r.counters.processed, note=note)
-        elif time.monotonic() - self._last_line > 10:
+        if time.monotonic() - self._last_line > 10:  # the log line; on a terminal, run.log only
             self._last_line = time.monotonic()
             done = ", ".join(
                 f"{n} {r.counters.processed}/{r.node.length() or '?'}"
                 for n, r in self.sources.items()
             )
-            log.info("progress: %s; %s", done, note)
+            log.info("progress: %s; %s", done, note, extra={FILE_ONLY: self.live})
 
     def close(self) -> None:
         if self._progress is not None:

@@ -11,6 +11,12 @@ import yaml
 from rvdslam.runtime.graph import Graph
 
 DEFAULT_ROOT = Path("runs")
+FILE_ONLY = "file_only"  # a log record with this set goes to run.log, not to the terminal
+
+
+def terminal_filter(record: logging.LogRecord) -> bool:
+    """For the terminal's handler: drop what the live display or the end table already show."""
+    return not getattr(record, FILE_ONLY, False)
 
 
 def new_run_dir(graph: str, machine: str | None = None, root: Path = DEFAULT_ROOT) -> Path:

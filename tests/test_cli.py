@@ -150,3 +150,30 @@ def test_a_closed_pipe_is_no_traceback(tmp_path: Path) -> None:
         os.close(write_end)
     assert "Traceback" not in res.stderr and "BrokenPipeError" not in res.stderr, res.stderr
     assert res.returncode == 141
+
+
+def test_run_log_is_written_for_a_run_on_a_terminal(tmp_path: Path) -> None:
+    import pty
+
+    graph = tmp_path / "g.yaml"
+    graph.write_text(
+        "name: tty\nnodes:\n"
+        '  cam: {type: "tests.nodes:FrameSource", params: {count: 30, width: 32, height: 24}}\n'
+        '  sink: {type: "tests.nodes:SlowSink", inputs: {frames: cam/frames}}\n'
+    )
+    master, slave = pty.openpty()  # stderr on a terminal: the live progress display
+    try:
+        res = subprocess.run(
+            [*CLI, "run", str(graph), "--out", str(tmp_path / "run")],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=slave,
+            text=True,
+            timeout=240,
+        )
+    finally:
+        os.close(slave)
+        os.close(master)
+    assert res.returncode == 0
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "INFO rvdslam: completed in" in log and "rates: cam " in log

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tests.conftest import rvdslam
+from tests.conftest import REPO, rvdslam
 
 NOISE_M = 0.005  # alternating +-5 mm in x on every pose
 OFFSET_M = 0.02  # plus a constant 2 cm in z
@@ -113,3 +113,34 @@ def test_view_verifies_and_prints_a_saved_recording(tmp_path: Path) -> None:
     (tmp_path / "viewer.rrd").write_bytes(b"not a recording")
     res = rvdslam("view", str(tmp_path), "--verify")
     assert res.returncode != 0
+
+
+def test_record_help_errors_and_a_short_recording(tmp_path: Path) -> None:
+    res = rvdslam("record", "--help")
+    assert (
+        res.returncode == 0 and "--set NODE.KEY=VALUE" in res.stdout and "--out OUT" in res.stdout
+    )
+    res = rvdslam("record", "default", "--set", "camera.nope=1")
+    assert res.returncode == 2
+    assert "graphs/default.yaml" in res.stderr and ".record-" not in res.stderr
+    assert "camera" in res.stderr and "nope" in res.stderr
+    out = tmp_path / "run"
+    res = rvdslam(
+        "record",
+        "default",
+        "--only",
+        "--set",
+        "camera.frames=3",
+        "--set",
+        "camera.width=64",
+        "--set",
+        "camera.height=48",
+        "--set",
+        "tracker.ctf_levels=3",
+        "--out",
+        str(out),
+    )
+    assert res.returncode == 0, res.stderr
+    depth = (out / "recording" / "depth.txt").read_text().splitlines()
+    assert len([line for line in depth if not line.startswith("#")]) == 3
+    assert not list((REPO / "graphs").glob(".*.record-*.yaml"))  # the temporary graph is gone

@@ -217,3 +217,22 @@ def test_evaluate_files_and_report(tmp_path: Path) -> None:
     assert mesh_only["reconstruction"]["mesh_alignment"] == "none"
     with pytest.raises(ValueError, match="no timestamp"):
         evaluate.evaluate_files(GT, tmp_path / "traj.txt", max_gap_s=1e-4, mesh=None, gt_mesh=None)
+
+
+def test_a_tracker_reset_leaves_a_note_in_metrics_json(tmp_path: Path) -> None:
+    stamps, gt = tum.read_trajectory(GT)
+    est = estimate(gt)
+    est = np.array([np.linalg.inv(est[0]) @ T for T in est])  # starts at the origin, as trackers
+    est[20:] = np.array([np.linalg.inv(est[20]) @ T for T in est[20:]])  # a reset at pose 20
+    est[0] = est[20] = np.eye(4)  # a (re-)initialised tracker emits exactly the identity
+    node = Evaluator(context=NodeContext(out_dir=tmp_path))
+    feed(node, stamps, est, gt)
+    node.finish()
+    report = json.loads((tmp_path / "metrics.json").read_text())
+    assert report["restarts"] == [pytest.approx(stamps[20])]
+    (note,) = [n for n in report["notes"] if "restarted at the origin" in n]
+    assert "1 time(s)" in note and f"t = {stamps[20]:.3f} s" in note
+    clean = Evaluator(context=NodeContext(out_dir=tmp_path), path="")
+    feed(clean, stamps, estimate(gt), gt)
+    clean.finish()
+    assert "restarts" not in clean.summary()

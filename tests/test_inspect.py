@@ -134,6 +134,10 @@ def test_inspection_verbs_and_a_live_param_on_a_running_graph(live_run) -> None:
     assert res.returncode == 2 and "no log of node 'nobody'" in res.stderr
     assert "logs of: sink" in res.stderr
 
+    res = rvdslam("ctl", "camera", "stop", *g)  # a graceful stop: the source ends its stream
+    assert res.returncode == 0 and "camera: stop -> stopping (was running" in res.stdout
+    assert proc.wait(timeout=60) == 0
+
 
 def test_verbs_without_a_run_say_so(tmp_path: Path) -> None:
     name = f"absent-{uuid.uuid4().hex[:6]}"

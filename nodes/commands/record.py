@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 from pathlib import Path
 
@@ -10,18 +11,20 @@ import yaml
 
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.cli import main as rvdslam_main
-from rvdslam.runtime.graph import load_graph
+from rvdslam.runtime.graph import Graph, load_graph
+from rvdslam.runtime.graph_files import resolve_graph_arg
 from rvdslam.runtime.node import Source
 
 
-def main(argv: list[str]) -> int:
-    """Run a graph and record its frames."""
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="rvdslam record",
         description="Run GRAPH and record the frames of one of its outputs in the TUM layout "
-        "(streamed to disk as they come). By default the first source's frames.",
+        "(streamed to disk as they come). By default the first source's frames. Other "
+        "`rvdslam run` options (--machine, --drain, --quiet, ...) are passed on.",
+        epilog="Example: rvdslam record default --set camera.duration_deg=10 --out runs/rec",
     )
-    ap.add_argument("graph", type=Path)
+    ap.add_argument("graph", help="graph file, or a shipped graph's name")
     ap.add_argument(
         "--from",
         dest="source",
@@ -34,26 +37,59 @@ def main(argv: list[str]) -> int:
         action="store_true",
         help="run only the recorded source and the recorder, not the rest of the graph",
     )
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="NODE.KEY=VALUE",
+        help="override a param or a node's type, as in `rvdslam run`; repeatable",
+    )
+    ap.add_argument("--out", type=Path, help="run folder (default runs/<graph>/<timestamp>)")
+    ap.add_argument("--mode", choices=("lossless", "realtime"), help="flow control")
+    return ap
+
+
+def first_frames_output(graph: Graph) -> str | None:
+    """`node/port` of the first source's RGBDFrame output."""
+    for spec in graph.nodes.values():
+        if issubclass(spec.cls, Source):
+            port = next((p for p, t in spec.cls.outputs.items() if issubclass(t, RGBDFrame)), None)
+            if port:
+                return f"{spec.name}/{port}"
+    return None
+
+
+def write_beside(original: Path, raw: dict) -> Path:
+    """The graph with its recorder, written beside the original (so relative paths and
+    plug-ins resolve the same), or in a temporary folder when that one is not writable."""
+    text = yaml.safe_dump(raw, sort_keys=False)
+    for folder in (original.parent, Path(tempfile.mkdtemp(prefix="rvdslam-record-"))):
+        path = folder / f".{original.stem}.record-{os.getpid()}.yaml"
+        try:
+            path.write_text(text)
+            return path
+        except OSError:
+            continue
+    raise OSError(f"cannot write the recording graph beside {original} or in a temporary folder")
+
+
+def main(argv: list[str]) -> int:
+    """Run a graph and record its frames."""
+    ap = build_parser()
     args, rest = ap.parse_known_args(argv)
-    graph = load_graph(args.graph)
-    source = args.source
+    original = Path(resolve_graph_arg(args.graph))
+    # validated first, as given: errors name the user's file and line, not a temporary copy
+    graph = load_graph(original, overrides=args.overrides, mode=args.mode)
+    source = args.source or first_frames_output(graph)
     if source is None:
-        for spec in graph.nodes.values():
-            if issubclass(spec.cls, Source):
-                port = next(
-                    (p for p, t in spec.cls.outputs.items() if issubclass(t, RGBDFrame)), None
-                )
-                if port:
-                    source = f"{spec.name}/{port}"
-                    break
-    if source is None:
-        ap.error(f"{args.graph}: no source with an RGBDFrame output; name one with --from")
-    raw = yaml.safe_load(args.graph.read_text())
+        ap.error(f"{original}: no source with an RGBDFrame output; name one with --from")
+    raw = yaml.safe_load(original.read_text())
     keep = source.split("/")[0]
     if keep not in raw["nodes"]:
-        ap.error(f"--from {source}: {args.graph} has no node {keep!r}")
+        ap.error(f"--from {source}: {original} has no node {keep!r}")
     if "recorder" in raw["nodes"]:
-        ap.error(f"{args.graph} already has a node named 'recorder'")
+        ap.error(f"{original} already has a node named 'recorder'")
     if args.only:
         raw["nodes"] = {keep: raw["nodes"][keep]}
     raw["nodes"]["recorder"] = {
@@ -61,7 +97,12 @@ def main(argv: list[str]) -> int:
         "inputs": {"frames": source},
         "params": {"path": args.to},
     }
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / args.graph.name
-        path.write_text(yaml.safe_dump(raw, sort_keys=False))
-        return rvdslam_main(["run", str(path), *rest])
+    raw.setdefault("name", graph.name)  # the run folder keeps the graph's name
+    path = write_beside(original, raw)
+    passed = [f"--set={o}" for o in args.overrides if not args.only or o.startswith(f"{keep}.")]
+    passed += ["--out", str(args.out)] if args.out else []
+    passed += ["--mode", args.mode] if args.mode else []
+    try:
+        return rvdslam_main(["run", str(path), *passed, *rest])
+    finally:
+        path.unlink(missing_ok=True)

@@ -46,6 +46,13 @@ def locate_gt_mesh(ctx: NodeContext, name: str) -> Path:
     return ctx.input_path(name)
 
 
+def restarted(previous: np.ndarray, current: np.ndarray) -> bool:
+    """Whether a pose is the origin again after one that was not: a tracker reset (a moving
+    estimate is never exactly the identity, a re-initialised one always is)."""
+    eye = np.eye(4)
+    return np.array_equal(current, eye) and not np.array_equal(previous, eye)
+
+
 class Evaluator(Sink):
     """ATE, RPE, end drift, tracking loss and mesh accuracy/completeness against ground truth.
 
@@ -70,6 +77,7 @@ class Evaluator(Sink):
         self.report: dict[str, Any] | None = None
         self.gt_mesh: tuple[np.ndarray, np.ndarray] | None = None
         self.gt_mesh_missing: str | None = None
+        self.restarts: list[float] = []  # stamps where the estimate began again at the origin
 
     def _load_gt_mesh(self) -> None:
         """Read the ground-truth mesh at the end: a source in the same run may write it."""
@@ -88,6 +96,8 @@ class Evaluator(Sink):
     def process(self, port: str, msg: Pose | Mesh) -> Emitted:
         if port == "poses":
             assert isinstance(msg, Pose)
+            if self.est and restarted(self.est[-1], msg.T):
+                self.restarts.append(float(msg.stamp))
             self.stamps.append(float(msg.stamp))
             self.est.append(np.array(msg.T, dtype=float))
             self.gt.append(None if msg.gt_pose is None else np.array(msg.gt_pose, dtype=float))
@@ -159,6 +169,14 @@ class Evaluator(Sink):
             )
         elif self.est:
             report["notes"].append("no ground truth in the poses: trajectory metrics skipped")
+        if self.restarts:
+            report["restarts"] = self.restarts
+            report["notes"].append(
+                f"the estimate restarted at the origin {len(self.restarts)} time(s) (a reset, "
+                f"at t = {', '.join(f'{t:.3f}' for t in self.restarts)} s): poses after a "
+                "restart are in a new map frame, so ATE, drift and the mesh alignment mix "
+                "frames; evaluate the segments separately"
+            )
         else:
             report["notes"].append("no pose received")
         if self.gt_mesh is None:
