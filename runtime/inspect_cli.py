@@ -36,13 +36,13 @@ def _print(text: str) -> int:
 def add_commands(sub: Any) -> None:
     """Add the inspection verbs to the `rvdslam` sub-parsers."""
     p = sub.add_parser("topics", help="list the topics of a running graph with rates")
-    p.add_argument("--graph", help="graph name, if several runs are active")
+    p.add_argument("--run", "--graph", dest="graph", help="run id, its beginning, or graph name")
     p.add_argument("--seconds", type=float, default=2.5, help="listen this long for rates (2.5)")
     p.set_defaults(handler=_verb(lambda i, a: _print(i.topics_table(a.graph, a.seconds))))
 
     p = sub.add_parser("echo", help="print the messages of a topic (NODE/PORT)")
     p.add_argument("topic", metavar="NODE/PORT")
-    p.add_argument("--graph", help="graph name, if several runs are active")
+    p.add_argument("--run", "--graph", dest="graph", help="run id, its beginning, or graph name")
     how = p.add_mutually_exclusive_group()
     how.add_argument("--once", action="store_true", help="one message, then exit")
     how.add_argument("-n", "--count", type=int, help="this many messages, then exit")
@@ -53,7 +53,7 @@ def add_commands(sub: Any) -> None:
 
     p = sub.add_parser("hz", help="measure the rate of a topic (NODE/PORT)")
     p.add_argument("topic", metavar="NODE/PORT")
-    p.add_argument("--graph", help="graph name, if several runs are active")
+    p.add_argument("--run", "--graph", dest="graph", help="run id, its beginning, or graph name")
     p.add_argument("--window", type=int, default=100, help="messages averaged over (100)")
     p.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
     p.set_defaults(handler=_verb(lambda i, a: i.hz(a.graph, a.topic, a.window, a.duration)))
@@ -67,12 +67,12 @@ def add_commands(sub: Any) -> None:
     p.add_argument("op", choices=("get", "set"))
     p.add_argument("target", metavar="NODE.PARAM")
     p.add_argument("value", nargs="?", help="new value, as in --set (a YAML scalar)")
-    p.add_argument("--graph", help="graph name, if several runs are active")
+    p.add_argument("--run", "--graph", dest="graph", help="run id, its beginning, or graph name")
     p.set_defaults(handler=_verb(lambda i, a: i.param(a.graph, a.op, a.target, a.value)))
 
     p = sub.add_parser("logs", help="print a node's log file from the run folder")
     p.add_argument("node")
-    p.add_argument("--graph", help="graph name, if several runs are active")
+    p.add_argument("--run", "--graph", dest="graph", help="run id, its beginning, or graph name")
     p.add_argument("--run-dir", type=Path, help="a finished run's folder (default: the active run)")
     p.set_defaults(
         handler=_verb(lambda i, a: _print(i.log_file(a.graph, a.node, a.run_dir).read_text()))
