@@ -330,7 +330,9 @@ def _print_outcome(out: Path, code: int) -> None:
     try:
         summary = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
-        console.print(f"[red]no summary written in {out}[/]")
+        from rvdslam.runtime.files import free_space_note
+
+        console.print(f"no summary written in {out} ({free_space_note(out / 'summary.json')})")
         return
     for failure in summary.get("failures", []):
         console.print(f"[red]failure:[/] {failure['message']}", markup=True)

@@ -131,3 +131,22 @@ def test_distortion_survives_a_recording(tmp_path) -> None:
     rec.close()
     frame = next(iter(TumReader(path=str(tmp_path / "rec")).generate()))["frames"]
     np.testing.assert_allclose(frame.distortion, k)
+
+
+def test_scenario_into_an_existing_recording_refuses_or_replaces_it(tmp_path) -> None:
+    from tests.conftest import rvdslam
+
+    out = tmp_path / "rec"
+    args = ("scenario", "--out", str(out), "--quiet", "--set", "width=64", "--set", "height=48")
+    res = rvdslam(*args, "--set", "frames=5")
+    assert res.returncode == 0, res.stderr
+    (out / "notes.md").write_text("mine")  # not part of the recording: must survive --force
+    res = rvdslam(*args, "--set", "frames=2")
+    assert res.returncode == 2 and "already holds a recording" in res.stderr
+    assert "--force" in res.stderr
+    assert len(list((out / "depth").iterdir())) == 5  # untouched
+    res = rvdslam(*args, "--set", "frames=2", "--force")
+    assert res.returncode == 0, res.stderr
+    assert len(list((out / "depth").iterdir())) == 2 and len(list((out / "rgb").iterdir())) == 2
+    assert len(tum.read_index(out / "depth.txt")) == 2
+    assert (out / "notes.md").read_text() == "mine"

@@ -13,6 +13,7 @@ from pydantic import ValidationError
 
 from rvdslam.nodes.drivers.scenario import Scenario, write_scenario
 from rvdslam.nodes.scene.targets import TARGETS
+from rvdslam.nodes.sinks.recorder import RecordingExists, remove_recording
 
 
 def list_targets() -> str:
@@ -43,6 +44,9 @@ def main(argv: list[str]) -> int:
         help="scenario param, e.g. spin_rate_dps=5 or lighting=sun_left; repeatable",
     )
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument(
+        "--force", action="store_true", help="replace a recording already in --out (only its files)"
+    )
     args = ap.parse_args(argv)
     if args.list:
         print(list_targets())
@@ -63,6 +67,12 @@ def main(argv: list[str]) -> int:
             key = ".".join(str(x) for x in err["loc"])
             print(f"error: scenario param {key}: {err['msg']}", file=sys.stderr)
         return 2
-    meta = write_scenario(args.out, checked, progress=not args.quiet)
+    if args.force:  # stale frames of an earlier, longer render must not stay behind
+        remove_recording(args.out, extra=("target.ply", "scenario.json"))
+    try:
+        meta = write_scenario(args.out, checked, progress=not args.quiet)
+    except RecordingExists as exc:
+        print(f"error: {exc} (or --force to replace it)", file=sys.stderr)
+        return 2
     print(json.dumps({"out": str(args.out), "frames": meta.get("frames")}))
     return 0

@@ -10,6 +10,7 @@ file, and at the end the index files are read back and counted.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import IO, Any, ClassVar
 
@@ -22,6 +23,30 @@ from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.files import WriteError, guard
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.node import Emitted, Params, Sink
+
+LAYOUT_FILES = ("rgb.txt", "depth.txt", "groundtruth.txt", "intrinsics.txt", "scale.txt")
+LAYOUT_DIRS = ("rgb", "depth")
+
+
+class RecordingExists(FileExistsError):
+    """The folder already holds a recording: new frames would mix with its stale ones."""
+
+
+def existing_recording(folder: Path) -> list[Path]:
+    """The recording files and image folders already in `folder` (empty: none)."""
+    found = [folder / n for n in LAYOUT_FILES if (folder / n).is_file()]
+    return found + [
+        folder / d for d in LAYOUT_DIRS if (folder / d).is_dir() and any((folder / d).iterdir())
+    ]
+
+
+def remove_recording(folder: Path, extra: tuple[str, ...] = ()) -> None:
+    """Delete a recording's files and image folders from `folder` (nothing else in it)."""
+    for path in existing_recording(folder) + [folder / n for n in extra if (folder / n).is_file()]:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
 
 
 class Recorder(Sink):
@@ -46,6 +71,12 @@ class Recorder(Sink):
     def _open(self, frame: RGBDFrame) -> None:
         """Create the folders and write intrinsics and scale from the first frame."""
         self.root = self.ctx.path(self.params.path)
+        if existing_recording(self.root):
+            raise RecordingExists(
+                f"{self.root} already holds a recording "
+                f"({', '.join(p.name for p in existing_recording(self.root))}): new frames "
+                "would mix with its stale ones; record into another folder or remove it"
+            )
         (self.root / "depth").mkdir(parents=True, exist_ok=True)
         (self.root / "rgb").mkdir(exist_ok=True)
         self.files["depth"] = open(self.root / "depth.txt", "w")  # noqa: SIM115 - closed in close()
