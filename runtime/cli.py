@@ -152,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
         "graph name + a hash of its machine names, the same on each)",
     )
     p.add_argument("--process", help=argparse.SUPPRESS)  # internal: a `process:` group worker
+    p.add_argument("--graph-dir", type=Path, help=argparse.SUPPRESS)  # internal: for a worker
 
     p = sub.add_parser("check", help="validate a graph without running it")
     _graph_args(p)
@@ -315,6 +316,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         run_id=run_id_for(graph, args),
         machine=args.machine,
         process=args.process,
+        graph_dir=args.graph_dir,
         wait_s=args.wait if args.process is None else (args.wait or 60.0),
         drain_s=args.drain,
         quiet=args.quiet,

@@ -55,6 +55,7 @@ class RunOptions:
     drain_s: float = 15.0  # after a stop, how long the graph may drain before it is aborted
     quiet: bool = False
     security: dict[str, Any] = field(default_factory=dict)  # Zenoh config: TLS, access control
+    graph_dir: Path | None = None  # the graph file's folder (a worker's graph is a copy)
 
 
 class NodeBuildError(Exception):
@@ -124,6 +125,12 @@ class Executor:
         self.data = open_session(o.listen, o.connect, security=o.security)
         self.ctl = open_session(o.control_listen, o.control_connect, shm=False, security=o.security)
 
+    def _graph_dir(self) -> Path | None:
+        """Where relative input paths resolve (`NodeContext.input_path`): the graph's folder."""
+        if self.opts.graph_dir is not None:
+            return self.opts.graph_dir
+        return Path(self.graph.file).resolve().parent if self.graph.file != "<graph>" else None
+
     def _build(self) -> None:
         g = self.graph
         for spec in self.local:
@@ -133,7 +140,7 @@ class Executor:
                 mode=g.mode,
                 out_dir=self.opts.out_dir,
                 log=logging.getLogger(f"rvdslam.{spec.name}"),
-                graph_dir=Path(g.file).resolve().parent if g.file != "<graph>" else None,
+                graph_dir=self._graph_dir(),
             )
             try:
                 node = spec.build(ctx)
@@ -224,6 +231,7 @@ class Executor:
                 "--run-id",
                 self.opts.run_id,
                 "--quiet",
+                *(["--graph-dir", str(self._graph_dir())] if self._graph_dir() else []),
                 *sum((["--connect", e] for e in self.opts.listen), []),
                 *sum((["--control-connect", e] for e in self.opts.control_listen), []),
             ]

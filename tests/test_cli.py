@@ -123,7 +123,8 @@ def test_relative_inputs_are_found_next_to_the_graph_from_any_folder(tmp_path: P
     graph = tmp_path / "study" / "graph.yaml"
     graph.write_text(
         "name: study\nnodes:\n"
-        "  camera: {type: tum_reader, params: {path: data/arc}}\n"
+        # in a process of its own too: the worker reads a copy of the graph in the run folder
+        "  camera: {type: tum_reader, process: reader, params: {path: data/arc}}\n"
         "  tracker: {type: ground_truth, inputs: {frames: camera/frames}}\n"
         "  eval: {type: evaluator, inputs: {poses: tracker/poses},"
         " params: {gt_mesh: data/arc/target.ply}}\n"
