@@ -39,7 +39,11 @@ def test_dask_gives_the_results_of_the_sequential_sweep(
     graph = write_graph(tmp_path, GRAPH)
     grid = {"cam.count": [3], "sink.fail_at": [-1, 1]}
     runs = {}
-    for name, executor in (("seq", LocalExecutor(1)), ("dask", cluster)):
+    for name, executor in (
+        ("seq", LocalExecutor(1)),
+        ("jobs2", LocalExecutor(2)),
+        ("dask", cluster),
+    ):
         sweep = Sweep(graph, grid, ["sink.path=frames.json"], tmp_path / name, ["sink.seen"])
         rows = sweep.run(progress=False, executor=executor)
         runs[name] = [(r["point"], r["status"], r["exit_code"], r["sink.seen"]) for r in rows]
@@ -49,7 +53,7 @@ def test_dask_gives_the_results_of_the_sequential_sweep(
                     (tmp_path / name / "points" / r["point"] / "frames.json").read_text()
                 )
                 assert files == list(range(r["cam.count"]))
-    assert runs["dask"] == runs["seq"]
+    assert runs["dask"] == runs["seq"] and runs["jobs2"] == runs["seq"]
     assert [s for _, s, _, _ in runs["seq"]] == ["completed", "failed"]
     record = json.loads(
         (tmp_path / "dask" / "points" / "count=3__fail_at=1" / "point.json").read_text()

@@ -93,9 +93,11 @@ def last_line(path: Path, limit: int = 200) -> str | None:
 
 
 def failure_cause(summary: dict[str, Any] | None, log: Path) -> str | None:
-    """Why a run failed, in one line: its last recorded failure, else its log's last line."""
+    """Why a run failed, in one line: its last recorded failure (`node 'x' failed:` and the
+    error's last line, e.g. `ValueError: ...`), else its log's last line."""
     failures = (summary or {}).get("failures") or []
     for f in reversed(failures):
         if isinstance(f, dict) and f.get("message"):
-            return str(f["message"]).strip().splitlines()[-1]
+            lines = [x.strip() for x in str(f["message"]).strip().splitlines() if x.strip()]
+            return lines[0] if len(lines) == 1 else f"{lines[0].rstrip(':')}: {lines[-1]}"
     return last_line(log)
