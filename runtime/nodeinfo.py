@@ -58,7 +58,12 @@ def describe(name: str) -> str:
     for key, f in fields.items():
         ann = _type_name(f.annotation)
         extra = "  ".join(x for x in (" ".join(bounds(f)), f.description or "") if x)
-        lines.append(f"    {key:<{width}}  {ann} = {f.default!r}  {extra}".rstrip())
+        live = " [live]" if key in cls.live_params else ""
+        lines.append(f"    {key:<{width}}  {ann} = {f.default!r}{live}  {extra}".rstrip())
+    if cls.live_params:
+        lines.append(
+            "  [live]: `rvdslam param set NODE.PARAM VALUE` changes it while the node runs"
+        )
     return "\n".join(lines)
 
 

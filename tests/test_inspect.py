@@ -148,3 +148,12 @@ def test_verbs_without_a_run_say_so(tmp_path: Path) -> None:
     res = rvdslam("param", "set", "box", "1", "--graph", name)
     assert res.returncode == 2 and "give NODE.PARAM" in res.stderr
     assert os.environ.get("PYTHONPATH")  # the run above found tests.nodes through it
+
+
+def test_nodes_name_marks_the_live_params() -> None:
+    from rvdslam.runtime.nodeinfo import describe
+
+    text = describe("depth_range")
+    assert "z_max        float = 10.0 [live]" in text and "keep_raw     bool = False  " in text
+    assert "rvdslam param set NODE.PARAM VALUE" in text
+    assert "[live]" not in describe("tsdf")
