@@ -108,3 +108,21 @@ def test_rectification_is_cached_until_the_calibration_changes(pair):
 def test_even_block_size_is_refused():
     with pytest.raises(ValueError, match="odd"):
         StereoDepth(block_size=4)
+
+
+def test_the_scenario_stereo_mode_against_its_own_true_depth():
+    from rvdslam.nodes.drivers.scenario import Scenario
+
+    scenario = Scenario(frames=1, stereo_baseline_m=0.12, noise=False)
+    out = next(iter(scenario.generate()))
+    truth, pair = out["frames"], out["stereo"]
+    np.testing.assert_allclose(pair.T, [-0.12, 0, 0])
+    assert pair.right.shape == pair.left.shape and not np.array_equal(pair.left, pair.right)
+    f = StereoDepth(num_disparities=64, block_size=5).process("pairs", pair)["frames"]
+    # no distortion, no rotation: the rectified camera is the scenario's, pixel for pixel
+    assert (f.fx, f.cx, f.cy) == pytest.approx((truth.fx, truth.cx, truth.cy), abs=0.01)
+    est, gt = f.depth_m(), truth.depth_m()
+    near = (est > 0) & (np.abs(gt - 2.0) < 0.4)  # the target, about 2 m away
+    err = np.abs(est[near] - gt[near])
+    # measured: median 29 mm, p95 106 mm (MLI and solar cells carry little texture)
+    assert near.sum() > 5000 and np.median(err) < 0.05 and np.percentile(err, 95) < 0.2

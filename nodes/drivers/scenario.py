@@ -32,7 +32,7 @@ from pydantic import Field, model_validator
 from scipy.spatial.transform import Rotation
 
 from rvdslam.nodes.lib import se3
-from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.nodes.lib.messages import RGBDFrame, StereoPair
 from rvdslam.nodes.scene.lab import lab_background
 from rvdslam.nodes.scene.motion import Spin, Tumble, check_body
 from rvdslam.nodes.scene.render import Renderer
@@ -43,7 +43,7 @@ from rvdslam.runtime.node import Emitted, Params, Source
 class Scenario(Source):
     """Synthetic RACOON scenario: a spinning or tumbling target seen by a Kinect v2, with gt."""
 
-    outputs: ClassVar = {"frames": RGBDFrame}
+    outputs: ClassVar = {"frames": RGBDFrame, "stereo": StereoPair}
     rate_hz: float = 15.0
 
     class Params(Params):
@@ -92,6 +92,13 @@ class Scenario(Source):
         depth_scale: float = Field(1000.0, gt=0, le=10000, description="depth units per metre")
         noise: bool = Field(True, description="Kinect v2-like depth and colour noise")
         ir: bool = Field(False, description="also render the active-IR image (RGBDFrame.ir)")
+        stereo_baseline_m: float | None = Field(
+            None,
+            gt=0,
+            le=1,
+            description="also a stereo pair on `stereo`, right camera this far "
+            "to the right (a ZED: 0.12) [m]",
+        )
         background: bool = Field(True, description="render the lab (stand, wall, floor)")
         seed: int = Field(0, ge=0, description="random seed (noise, MLI crinkles, debris)")
         target_path: str = Field(
@@ -131,6 +138,7 @@ class Scenario(Source):
             light_direction=p.sun_direction,
             ir=p.ir,
         )
+        self.right = self._right_renderer() if p.stereo_baseline_m else None
         if p.motion == "tumble":
             inertia = p.inertia or self.spec.inertia
             span = (self.n_frames - 1) / p.rate_hz
@@ -145,6 +153,44 @@ class Scenario(Source):
         self.T_map_body = self.target_pose(0)  # map = camera frame at frame 0, fixed to the body
         self.emitted = 0
         self.last_labels: np.ndarray | None = None  # per pixel of the last frame(labels=True)
+
+    def _right_renderer(self) -> Renderer:
+        """The stereo pair's right camera: the same lens and light, `stereo_baseline_m` to the
+        right (x_right = x_left - b), so the static lab is moved into its frame once."""
+        p = self.params
+        self.T_right_left = se3.make(np.eye(3), [-p.stereo_baseline_m, 0.0, 0.0])
+        bg = self.background.transformed(self.T_right_left) if self.background else None
+        return Renderer(
+            self.target,
+            bg,
+            width=p.width,
+            height=p.height,
+            fx=p.fx,
+            fy=p.fy,
+            cx=p.cx,
+            cy=p.cy,
+            lighting=p.lighting,
+            noise=p.noise,
+            depth_scale=p.depth_scale,
+            seed=p.seed + 1,
+            light_direction=p.sun_direction,
+        )
+
+    def stereo_pair(self, i: int, left: RGBDFrame) -> StereoPair:
+        """Frame `i` as a stereo pair: the left image is the frame's colour."""
+        right = self.right.render(self.T_right_left @ self.target_pose(i), index=i)
+        K = left.K
+        return StereoPair(
+            seq=i,
+            stamp=left.stamp,
+            left=left.color,
+            right=right.color,
+            K_left=K,
+            K_right=K,
+            R=np.eye(3),
+            T=self.T_right_left[:3, 3].copy(),
+            gt_pose=left.gt_pose,
+        )
 
     def spin_deg(self, i: int) -> float:
         """Spin angle of frame `i` [deg] (tumble: the initial rate times the time)."""
@@ -190,7 +236,11 @@ class Scenario(Source):
             o3d.io.write_triangle_mesh(str(path), self.target_in_map())
         for i in range(self.n_frames):
             self.emitted = i + 1
-            yield {"frames": self.frame(i)}
+            frame = self.frame(i)
+            if self.right is None:
+                yield {"frames": frame}
+            else:
+                yield {"frames": frame, "stereo": self.stereo_pair(i, frame)}
 
     def length(self) -> int:
         return self.n_frames
