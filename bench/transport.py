@@ -23,6 +23,7 @@ from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime import keys
 from rvdslam.runtime.bus import Inlet, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.screen import ANY
 
 MB = 2**20
 H, W = 424, 512  # one Kinect v2 RGB-D frame: depth uint16 + colour RGB = 1,085,440 bytes
@@ -84,6 +85,7 @@ def hop(cross_process: bool, n: int, period: float, delay: float = 0.0) -> dict:
         ep = free_tcp_endpoint()
         session = open_session([ep], [])
         inlet = Inlet(session, key, "lossless", 4, wake)
+        inlet.screen.expect(ANY)  # the publisher is a bare script, not a run's process
         pub = subprocess.Popen(
             [sys.executable, "-c", PUBLISHER, ep, key, str(n), str(period)],
             cwd=REPO,

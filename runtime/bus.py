@@ -25,10 +25,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rvdslam.runtime.codec import CodecError, decode, encode, encode_control
+from rvdslam.runtime.codec import encode, encode_control
 from rvdslam.runtime.messages import Message
-
-EOS = "eos"
+from rvdslam.runtime.screen import EOS, Screen
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
@@ -114,19 +113,23 @@ class Outlet:
         )
         self.sent = 0
 
+    def _put(self, payload: bytes) -> None:
+        # names this publisher as the source: consumers take data from their producer only
+        self._pub.put(payload, source_info=zenoh.SourceInfo(self._pub.id, self.sent))
+
     def send(self, msg: Message, capture_wall: float | None) -> None:
         meta = {"lseq": self.sent, "cap": capture_wall, "sent": time.time()}
         freeze(msg)
         for inlet in LOCAL.inlets(self.key):
             inlet.deliver(msg, meta)
         if self._pub.matching_status.matching:  # encode only when someone remote listens
-            self._pub.put(encode(msg, meta, self.compression))
+            self._put(encode(msg, meta, self.compression))
         self.sent += 1
 
     def send_eos(self) -> None:
         for inlet in LOCAL.inlets(self.key):
             inlet.deliver_eos(self.sent)
-        self._pub.put(encode_control(EOS, {"count": self.sent}))
+        self._put(encode_control(EOS, {"count": self.sent}))
 
     def matched(self) -> bool:
         """Whether a consumer in another process is subscribed."""
@@ -138,7 +141,6 @@ class InletStats:
     received: int = 0  # taken by the node
     dropped: int = 0  # overwritten before the node took them (realtime only)
     emitted: int = 0  # what the producer says it sent (from sequence numbers / EOS)
-    errors: int = 0  # undecodable payloads
 
 
 class Inlet:
@@ -146,7 +148,8 @@ class Inlet:
 
     lossless: bounded FIFO of `queue` messages; when it is full the Zenoh callback waits,
     which back-pressures the producer. realtime: only the newest `queue` messages are kept;
-    every overwritten one is counted in `stats.dropped`.
+    every overwritten one is counted in `stats.dropped`. Remote samples pass `screen` first
+    (producer, type, sequence): what fails is counted there, never delivered.
     """
 
     def __init__(
@@ -158,12 +161,13 @@ class Inlet:
         wake: threading.Condition,
         *,
         ends_stream: bool = True,
+        accepts: type[Message] | None = None,
     ) -> None:
         self.key, self.mode, self.capacity = key, mode, max(1, queue)
         self.ends_stream = ends_stream  # False: an auxiliary feed that never ends (telemetry)
         self.stats = InletStats()
         self.eos = False
-        self.error: str | None = None
+        self.screen = Screen(key, accepts)
         self._items: deque[Delivery] = deque()
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
@@ -178,19 +182,16 @@ class Inlet:
 
     # --- producers' threads (Zenoh's receiving thread for remote ones) -----------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            msg, header = decode(sample.payload.to_bytes())
-        except Exception as exc:  # a bad payload must not kill Zenoh's thread
-            with self._wake:
-                self.stats.errors += 1
-                self.error = str(exc)
-                self._wake.notify_all()
+        taken = self.screen.check(sample)
+        if taken is None:
             return
+        msg, header = taken
+        meta = header.get("meta") if isinstance(header.get("meta"), dict) else {}
         if msg is None:
-            if header.get("control") == EOS:
-                self.deliver_eos(int(header.get("meta", {}).get("count", 0)))
+            count = meta.get("count")
+            self.deliver_eos(count if isinstance(count, int) else 0)
             return
-        self.deliver(msg, header.get("meta", {}))
+        self.deliver(msg, meta)
 
     def deliver(self, msg: Message, meta: dict[str, Any]) -> None:
         """Queue one message; in lossless mode wait while the queue is full."""
@@ -254,9 +255,6 @@ class InletGroup:
         deadline = time.monotonic() + timeout
         with self.wake:
             while True:
-                for inlet in self.inlets.values():
-                    if inlet.error:  # e.g. another rvdslam version on the other machine
-                        raise CodecError(f"undecodable message on input {inlet.key}: {inlet.error}")
                 ready = [(port, i) for port, i in self.inlets.items() if i.depth]
                 if ready:
                     port, inlet = min(ready, key=lambda pi: pi[1]._items[0].meta.get("sent") or 0.0)

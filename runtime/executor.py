@@ -153,7 +153,17 @@ class Executor:
                     self._feeds.append(telemetry.Feed(self.ctl, self.opts.run_id, inlet))
                 else:
                     key = keys.data(self.opts.run_id, i.source_node, i.source_port)
-                    inlet = Inlet(self.data, key, i.mode, i.queue, group.wake)
+                    accepts = spec.cls.inputs.get(port)
+                    inlet = Inlet(
+                        self.data,
+                        key,
+                        i.mode,
+                        i.queue,
+                        group.wake,
+                        accepts=accepts if isinstance(accepts, type) else None,
+                    )
+                    if i.source_node not in self.remote:  # local: every remote sample is forged
+                        inlet.screen.expect(None)
                 group.inlets[port] = inlet
             outlets = {
                 port: Outlet(
@@ -286,7 +296,7 @@ class Executor:
     def _check_peers(self) -> bool:
         """Learn each remote node's session; refuse a machine that runs a different graph."""
         peers = []
-        for reply in self.ctl.get(keys.run_info(self.opts.run_id), timeout=3.0):
+        for reply in self.ctl.get(keys.run_info(self.opts.run_id), timeout=10.0):
             if reply.ok is not None:
                 with contextlib.suppress(ValueError):
                     peers.append(json.loads(reply.ok.payload.to_string()))
@@ -309,6 +319,20 @@ class Executor:
                 )
                 self._fail(self.build_error)
                 return False
+        return self._expect_producers()
+
+    def _expect_producers(self) -> bool:
+        """Tell each input fed from another process which session its producer is."""
+        for r in self.runners.values():
+            for inlet in r.inlets.inlets.values():
+                if inlet.screen.producer is not None or inlet.key == TELEMETRY:
+                    continue
+                node = keys.parse(inlet.key)[1]
+                if node in self.remote and node not in self.producers:
+                    self._fail(f"node {node!r} is up but its process did not say who it is")
+                    return False
+                if node in self.remote:
+                    inlet.screen.expect(self.producers[node])
         return True
 
     # --- running ------------------------------------------------------------------------

@@ -279,6 +279,7 @@ class NodeRunner:
                 "queue": inlet.depth,
                 "capacity": inlet.capacity,
                 "mode": inlet.mode,
+                "rejected": dict(inlet.screen.rejected),
             }
             for port, inlet in self.inlets.inlets.items()
         }
@@ -293,6 +294,7 @@ class NodeRunner:
             "rate_hz": round(c.rate_hz(), 3),
             "queue": sum(i.depth for i in self.inlets.inlets.values()),
             "drops": sum(i.stats.dropped for i in self.inlets.inlets.values()),
+            "rejected": sum(i.screen.total for i in self.inlets.inlets.values()),
             "latency_ms": None if c.latency_s is None else round(c.latency_s * 1000, 2),
             "latency_max_ms": round(c.latency_max_s * 1000, 2),
             **latency_percentiles_ms(c.latencies_s),

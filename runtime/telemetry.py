@@ -102,6 +102,7 @@ def table(statuses: dict[str, dict[str, Any]], run: str = "") -> Table:
         "rate Hz",
         "queue",
         "drops",
+        "rejected",
         "latency ms",
         "last error",
     ):
@@ -124,6 +125,7 @@ def table(statuses: dict[str, dict[str, Any]], run: str = "") -> Table:
             f"{s.get('rate_hz', 0):.1f}",
             str(s.get("queue", 0)),
             str(s.get("drops", 0)),
+            str(s.get("rejected", 0)),
             "-" if lat is None else f"{lat:.1f}",
             s.get("error") or "",
         )

@@ -79,28 +79,3 @@ nodes:
     assert "Traceback" not in res.stderr
     s = read_summary(out)
     assert s["status"] == "failed" and s["exit_code"] == 2
-
-
-def test_undecodable_remote_message_fails_the_consumer() -> None:
-    import threading
-
-    from rvdslam.runtime.bus import Inlet, InletGroup, free_tcp_endpoint, open_session
-    from rvdslam.runtime.codec import CodecError
-
-    ep = free_tcp_endpoint()
-    a, b = open_session([ep], []), open_session([], [ep])
-    try:
-        group = InletGroup(wake=threading.Condition())
-        group.inlets["frames"] = Inlet(a, "rvdslam/t/cam/frames", "lossless", 4, group.wake)
-        pub = b.declare_publisher("rvdslam/t/cam/frames")
-        deadline = time.monotonic() + 10
-        while not pub.matching_status.matching:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        pub.put(b"RVDM\x07\x00garbage from another version")
-        with pytest.raises(CodecError, match="undecodable message on input rvdslam/t/cam/frames"):
-            while time.monotonic() < deadline:
-                group.next(timeout=0.2)
-    finally:
-        a.close()
-        b.close()

@@ -1,0 +1,142 @@
+"""Hostile data does not kill nodes: undecodable, wrongly typed, foreign, replayed and
+out-of-order samples and forged ends of stream are counted per link and dropped."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from rvdslam.nodes.lib.messages import Pose, RGBDFrame
+from rvdslam.runtime import keys
+from rvdslam.runtime.bus import LOCAL, Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.codec import encode, encode_control
+from rvdslam.runtime.screen import EOS
+from tests.conftest import read_summary, spawn, write_graph
+
+MALFORMED = b"RVDM\x01\x00\xff\xff\xff\x7fgarbage"  # 17 bytes: a header length past the end
+
+
+def _wait(predicate, what: str, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+def _forge_all(session: zenoh.Session, key: str, genuine: zenoh.Sample) -> None:
+    """Each forgery once: malformed, wrong type, foreign pose, foreign end, replay."""
+    pub = session.declare_publisher(key)
+    _wait(lambda: pub.matching_status.matching, "the forger to reach the consumer")
+    assert len(MALFORMED) == 17
+    pub.put(MALFORMED)
+    pub.put(encode(RGBDFrame(seq=0, stamp=0.0, depth=np.zeros((2, 2), np.uint16)), {"lseq": 10**6}))
+    pub.put(encode(Pose(seq=99, stamp=99.0, T=np.eye(4) * 7), {"lseq": 10**6}))
+    pub.put(encode_control(EOS, {"count": 1}))
+    # a replay carries the producer's own source id: only its sequence number gives it away
+    pub.put(genuine.payload.to_bytes(), source_info=genuine.source_info)
+
+
+def test_each_forgery_is_counted_and_the_link_goes_on() -> None:
+    ep, ep2 = free_tcp_endpoint(), free_tcp_endpoint()
+    consumer, producer = open_session([ep], []), open_session([ep2], [ep])
+    forger = open_session([], [ep, ep2])  # an outsider who reaches both
+    key = keys.data("hostile-unit", "tracker", "poses")
+    try:
+        group = InletGroup(wake=threading.Condition())
+        inlet = Inlet(consumer, key, "lossless", 64, group.wake, accepts=Pose)
+        group.inlets["poses"] = inlet
+        LOCAL.remove(inlet)  # the consumer stands for another process: Zenoh delivers only
+        out = Outlet(producer, key)
+        inlet.screen.expect(str(producer.zid()))
+        sniffed: list[zenoh.Sample] = []
+        _wait(out.matched, "the producer to see its consumer")
+        tap = forger.declare_subscriber(key, sniffed.append)
+        time.sleep(0.5)  # the tap's declaration reaches the producer
+        for i in range(3):
+            out.send(Pose(seq=i, stamp=float(i)), None)
+        _wait(lambda: len(sniffed) == 3 and inlet.depth == 3, "three genuine poses")
+        tap.undeclare()
+        _forge_all(forger, key, sniffed[1])
+        _wait(lambda: inlet.screen.total == 5, "five rejections")
+        assert inlet.screen.rejected == {"undecodable": 1, "type": 1, "foreign": 2, "sequence": 1}
+        assert not inlet.eos  # the forged end of stream was not taken
+        out.send(Pose(seq=3, stamp=3.0), None)
+        out.send_eos()
+        _wait(lambda: inlet.eos, "the producer's end of stream")
+        taken = [group.next(timeout=1.0) for _ in range(4)]
+        assert [d.msg.seq for _, d in taken] == [0, 1, 2, 3]
+        assert group.next(timeout=0.2) is None and group.all_drained
+    finally:
+        for s in (consumer, producer, forger):
+            s.close()
+
+
+def test_forgeries_against_a_split_run_leave_its_outputs_unchanged(tmp_path: Path) -> None:
+    eps = [free_tcp_endpoint() for _ in range(4)]
+    g = write_graph(
+        tmp_path,
+        f"""\
+name: hostile
+machines:
+  chaser: {{listen: "{eps[0]}", control: "{eps[1]}"}}
+  ground: {{listen: "{eps[2]}", control: "{eps[3]}"}}
+nodes:
+  cam:   {{type: "tests.nodes:FrameSource", machine: chaser,
+           params: {{count: 600, width: 32, height: 24, rate_hz: 60}}}}
+  relay: {{type: "tests.nodes:Relay", machine: chaser,
+           inputs: {{frames: {{from: cam/frames, mode: lossless}}}}}}
+  traj:  {{type: trajectory_writer, machine: ground,
+           inputs: {{poses: {{from: relay/poses, mode: lossless, queue: 64}}}}}}
+# realtime: the camera is paced at its rate, so the forger has time; every link is lossless
+""",
+    )
+    outs = {m: tmp_path / m for m in ("chaser", "ground")}
+    procs = {
+        m: spawn("run", str(g), "--machine", m, "--out", str(outs[m]), "--mode", "realtime")
+        for m in ("ground", "chaser")
+    }
+    forger = open_session([], eps)  # an outsider who reaches every endpoint of both machines
+    try:
+        sniffed: list[zenoh.Sample] = []
+        run = _run_id(forger)
+        key = keys.data(run, "relay", "poses")
+        tap = forger.declare_subscriber(key, sniffed.append)
+        _wait(lambda: len(sniffed) >= 5, "genuine poses on the link")
+        tap.undeclare()
+        _forge_all(forger, key, sniffed[2])
+        codes = {m: p.wait(timeout=120) for m, p in procs.items()}
+    finally:
+        forger.close()
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert codes == {"ground": 0, "chaser": 0}, {m: p.stderr.read() for m, p in procs.items()}
+    lines = [
+        ln for ln in (outs["ground"] / "trajectory.txt").read_text().splitlines() if ln[:1] != "#"
+    ]
+    stamps = np.array([float(ln.split()[0]) for ln in lines])
+    assert stamps.shape == (600,) and np.allclose(stamps, np.arange(600) / 60, atol=1e-6)
+    link = read_summary(outs["ground"])["nodes"]["traj"]["links"]["poses"]
+    assert link["rejected"] == {"undecodable": 1, "type": 1, "foreign": 2, "sequence": 1}
+    assert link["received"] == 600
+    log = (outs["ground"] / "run.log").read_text()
+    assert log.count("rejected a message (foreign") == 1  # logged once per kind
+
+
+def _run_id(session: zenoh.Session) -> str:
+    """What an outsider learns by asking: the run's id."""
+    found: list[str] = []
+
+    def ask() -> bool:
+        for r in session.get(keys.run_info("*"), timeout=2):
+            if r.ok is not None:
+                found.append(json.loads(r.ok.payload.to_string())["run"])
+        return bool(found)
+
+    _wait(ask, "the ground's run to answer")
+    return found[0]
