@@ -7,15 +7,19 @@ STAMP  := $(VENV)/.installed
 GRAPH  ?= graphs/default.yaml
 export RERUN_ANALYTICS := 0
 
-.PHONY: run test lint bench setup clean
+.PHONY: run test lint typecheck bench setup clean
 
 run: $(STAMP)                 ## run the main job: the default graph
 	$(VENV)/bin/rvdslam run $(GRAPH) $(ARGS)
 
-test: $(STAMP)                ## lint, then the whole test suite
+test: $(STAMP) typecheck      ## lint, type check, then the whole test suite
 	$(VENV)/bin/ruff check runtime nodes tests bench
 	$(VENV)/bin/ruff format --check runtime nodes tests bench
 	$(VENV)/bin/pytest $(PYTEST_ARGS)
+
+typecheck: $(STAMP)           ## mypy on the runtime and the domain library (pyproject.toml)
+	@mkdir -p build/typecheck && ln -sfn ../.. build/typecheck/rvdslam
+	$(VENV)/bin/mypy
 
 bench: $(STAMP)               ## every benchmark, one line per figure
 	@bash -c 'source .ci/system-deps.sh && need_apt libmrpt-vision-dev "MRPT, the DIFODO reference"'

@@ -50,7 +50,7 @@ def main() -> None:
     t_ref, ref, t_est, est = trajectories(args.poses)
 
     def ours() -> float:
-        i, j = metrics.associate(t_ref, t_est, 0.01)
+        i, j = metrics.match_stamps(t_ref, t_est, 0.01)
         a = metrics.ate(ref[i], est[j])
         metrics.rpe(ref[i], est[j], 1, "frames")
         return a.trans_m.rmse

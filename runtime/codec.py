@@ -72,7 +72,7 @@ def encode(msg: Message, meta: dict[str, Any] | None = None, compression: str = 
             packed = _compress(f.name, value, compression)
             if packed is None:
                 data = np.ascontiguousarray(value)
-                raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""
+                raw: bytes | memoryview = data.data.cast("B") if data.size else b""
                 encoding = "raw"
             else:
                 raw, encoding = packed

@@ -1,7 +1,7 @@
 """The executor: runs this process's share of a graph and supervises it to the end.
 
 One data session and one control session per process (control gets its own link so commands
-are never stuck behind saturated data, a head-of-line effect measured in DESIGN.md). Each
+are never stuck behind saturated data: head-of-line blocking; docs/architecture.md). Each
 node runs in its own thread; `process:` groups run as child processes of the main one;
 `machine:` nodes run where `rvdslam run --machine NAME` was started. A run ends when every
 local node has drained its inputs, on Ctrl-C / SIGTERM (sources stop, the rest drains), when a
@@ -477,7 +477,7 @@ class Executor:
     def _install_signals(self) -> dict[int, Any]:
         if threading.current_thread() is not threading.main_thread():
             return {}
-        previous = {}
+        previous: dict[int, Any] = {}
         count = {"n": 0}
 
         def handler(signum: int, frame: Any) -> None:

@@ -49,7 +49,7 @@ def sync(path: Path) -> None:
 
 def write_atomic(
     path: Path,
-    write: Callable[[Path], None],
+    write: Callable[[Path], object],  # what it returns is ignored (write_text's count)
     check: Callable[[Path], str | None] | None = None,
 ) -> None:
     """`write(tmp)`, sync, `check(tmp)` (a problem or None), then move onto `path`.

@@ -10,8 +10,10 @@ suggestion; all of them are reported together and nothing starts.
 
 from __future__ import annotations
 
+import builtins
 import copy
 import graphlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,7 +59,7 @@ class InputSpec:
 class NodeSpec:
     name: str
     type: str
-    cls: type[Node]
+    cls: builtins.type[Node]  # `type` is the field above inside this class
     params: Params
     inputs: dict[str, InputSpec] = field(default_factory=dict)
     machine: str | None = None
@@ -155,7 +157,7 @@ def load_graph(
     path: str | Path | None = None,
     *,
     text: str | None = None,
-    overrides: list[str] = (),
+    overrides: Sequence[str] = (),
     mode: str | None = None,
     machine: str | None = None,
 ) -> Graph:
@@ -194,8 +196,8 @@ def validate(
     *,
     file: str = "<graph>",
     lines: Lines | None = None,
-    duplicates: list[tuple[tuple[str, ...], int]] = (),
-    overrides: list[str] = (),
+    duplicates: Sequence[tuple[tuple[str, ...], int]] = (),
+    overrides: Sequence[str] = (),
     mode: str | None = None,
     machine: str | None = None,
     default_name: str = "graph",
@@ -216,7 +218,8 @@ class _Overrides:
 
 class _Validator:
     def __init__(self, file: str, lines: Lines, duplicates: list, folder: Path | None) -> None:
-        self.file, self.lines, self.issues = file, lines, []
+        self.file, self.lines = file, lines
+        self.issues: list[GraphIssue] = []
         self.notes: list[str] = []
         self.folder = folder
         self.plugin_dirs: list[Path] = [folder] if folder else []

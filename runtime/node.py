@@ -33,6 +33,9 @@ class Params(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
+ParamsBase = Params  # for annotations inside Node, where `Params` is the node's own model
+
+
 @dataclass
 class NodeContext:
     """What the runtime tells a node about where it runs."""
@@ -69,7 +72,7 @@ class Node:
     """A processing step. Subclass `Source`, `Processor` or `Sink`."""
 
     kind: ClassVar[str] = "node"
-    Params: ClassVar[type[Params]] = Params
+    Params: ClassVar[type[ParamsBase]] = Params
     inputs: ClassVar[dict[str, type[Message]]] = {}
     outputs: ClassVar[dict[str, type[Message]]] = {}
     required_inputs: ClassVar[tuple[str, ...] | None] = None  # None: every input is required
@@ -78,12 +81,12 @@ class Node:
 
     def __init__(
         self,
-        params: Params | Mapping[str, Any] | None = None,
+        params: ParamsBase | Mapping[str, Any] | None = None,
         *,
         context: NodeContext | None = None,
         **overrides: Any,
     ) -> None:
-        if isinstance(params, Params):
+        if isinstance(params, ParamsBase):
             self.params = params.model_copy(update=overrides) if overrides else params
         else:
             self.params = self.Params(**{**dict(params or {}), **overrides})

@@ -40,7 +40,7 @@ class RunProgress:
                 transient=False,
             )
             self._tasks = {
-                n: self._progress.add_task(n, total=r.node.length(), note="")
+                n: self._progress.add_task(n, total=_length(r), note="")
                 for n, r in self.sources.items()
             }
             self._progress.start()
@@ -71,8 +71,7 @@ class RunProgress:
         if time.monotonic() - self._last_line > 10:  # the log line; on a terminal, run.log only
             self._last_line = time.monotonic()
             done = ", ".join(
-                f"{n} {r.counters.processed}/{r.node.length() or '?'}"
-                for n, r in self.sources.items()
+                f"{n} {r.counters.processed}/{_length(r) or '?'}" for n, r in self.sources.items()
             )
             log.info("progress: %s; %s", done, note, extra={FILE_ONLY: self.live})
 
@@ -80,3 +79,8 @@ class RunProgress:
         if self._progress is not None:
             self.update()
             self._progress.stop()
+
+
+def _length(runner: NodeRunner) -> int | None:
+    """How many messages a source will emit, if it knows."""
+    return runner.node.length() if isinstance(runner.node, Source) else None

@@ -114,7 +114,9 @@ def table(statuses: dict[str, dict[str, Any]], run: str = "") -> Table:
         s = statuses[key]
         stale = now - s.get("time", now) > 3 * PERIOD_S
         state = s.get("state", "?") + (" (silent)" if stale else "")
-        style = {"error": "red", "paused": "yellow", "running": "green"}.get(s.get("state"), "")
+        style = {"error": "red", "paused": "yellow", "running": "green"}.get(
+            str(s.get("state")), ""
+        )
         lat = s.get("latency_ms")
         t.add_row(
             key,

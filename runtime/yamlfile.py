@@ -35,7 +35,7 @@ def check_limits(text: str) -> None:
     open_: list[tuple[str | None, list[int]]] = []  # collections being read: anchor, size
     total = 0
     for event in yaml.parse(text, Loader=yaml.SafeLoader):
-        line = event.start_mark.line + 1
+        line = event.start_mark.line + 1 if event.start_mark else None
         if isinstance(event, yaml.CollectionStartEvent):
             if len(open_) >= MAX_DEPTH:
                 raise YamlLimitError(f"nested deeper than {MAX_DEPTH} levels", line)
@@ -48,7 +48,7 @@ def check_limits(text: str) -> None:
         elif isinstance(event, yaml.AliasEvent):
             if event.anchor not in sizes and any(a == event.anchor for a, _ in open_):
                 raise YamlLimitError(f"alias *{event.anchor} refers to itself", line)
-            anchor, n = None, sizes.get(event.anchor, 1)
+            anchor, n = None, sizes.get(event.anchor or "", 1)
         else:
             continue
         if anchor:

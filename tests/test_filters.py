@@ -13,7 +13,7 @@ from rvdslam.nodes.filters.undistort import Undistort
 from rvdslam.nodes.lib.messages import PosedFrame, RGBDFrame
 
 W, H = 512, 424
-FX, FY, CX, CY = 366.2, 366.2, 259.7, 202.2  # the thesis's Kinect v2 (table 6-5)
+FX, FY, CX, CY = 366.2, 366.2, 259.7, 202.2  # the thesis's Kinect v2 (table 6-4)
 
 
 def frame(depth: np.ndarray | None = None, cls=RGBDFrame, **kw) -> RGBDFrame:

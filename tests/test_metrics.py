@@ -69,6 +69,8 @@ def evo_traj(stamps: np.ndarray, poses: np.ndarray) -> PoseTrajectory3D:
 def pair(request: pytest.FixtureRequest) -> tuple:
     """(ref stamps, ref poses, est stamps, est poses)."""
     if request.param == "redkitchen":
+        if not GT.exists():
+            pytest.skip(f"real data not found at {REDKITCHEN}")
         t_ref, ref = tum.read_trajectory(GT)
     else:
         t_ref, ref = orbit()
@@ -91,7 +93,7 @@ def assert_stats(ours: metrics.Stats, theirs: dict[str, float]) -> None:
 @pytest.mark.parametrize("max_gap", [0.002, 0.01, 0.02])
 def test_association_matches_evo(pair, max_gap: float) -> None:
     t_ref, ref, t_est, est = pair
-    i_ref, i_est = metrics.associate(t_ref, t_est, max_gap)
+    i_ref, i_est = metrics.match_stamps(t_ref, t_est, max_gap)
     r, e = evo_synced(t_ref, ref, t_est, est, max_gap)
     np.testing.assert_array_equal(t_ref[i_ref], r.timestamps)
     np.testing.assert_array_equal(t_est[i_est], e.timestamps)
@@ -103,13 +105,13 @@ def test_association_matches_evo(pair, max_gap: float) -> None:
 def test_association_swapped_and_empty() -> None:
     a = np.arange(10) * 0.1
     b = a[::3] + 0.001
-    i_a, i_b = metrics.associate(a, b, 0.01)
+    i_a, i_b = metrics.match_stamps(a, b, 0.01)
     np.testing.assert_array_equal(i_a, [0, 3, 6, 9])
     np.testing.assert_array_equal(i_b, [0, 1, 2, 3])
-    i_b2, i_a2 = metrics.associate(b, a, 0.01)
+    i_b2, i_a2 = metrics.match_stamps(b, a, 0.01)
     np.testing.assert_array_equal(i_a2, i_a)
     np.testing.assert_array_equal(i_b2, i_b)
-    assert metrics.associate(a, b + 5.0, 0.01)[0].size == 0
+    assert metrics.match_stamps(a, b + 5.0, 0.01)[0].size == 0
 
 
 # --- ATE -----------------------------------------------------------------------------------------
@@ -118,7 +120,7 @@ def test_ate_matches_evo(pair, method: str) -> None:
     t_ref, ref, t_est, est = pair
     if method == "sim3":
         t_est, est = perturb(t_ref, ref, seed=7, scale=0.8)
-    i_ref, i_est = metrics.associate(t_ref, t_est, 0.01)
+    i_ref, i_est = metrics.match_stamps(t_ref, t_est, 0.01)
     ours = metrics.ate(ref[i_ref], est[i_est], method)
 
     r, e = evo_synced(t_ref, ref, t_est, est, 0.01)
@@ -155,7 +157,7 @@ def test_degenerate_alignment_falls_back_to_origin() -> None:
 @pytest.mark.parametrize("delta,all_pairs", [(1, False), (5, False), (5, True)])
 def test_rpe_frames_matches_evo(pair, delta: int, all_pairs: bool) -> None:
     t_ref, ref, t_est, est = pair
-    i_ref, i_est = metrics.associate(t_ref, t_est, 0.01)
+    i_ref, i_est = metrics.match_stamps(t_ref, t_est, 0.01)
     ours = metrics.rpe(ref[i_ref], est[i_est], delta, "frames", all_pairs=all_pairs)
     r, e = evo_synced(t_ref, ref, t_est, est, 0.01)
     for relation, stats in (
@@ -222,7 +224,7 @@ def test_rpe_seconds_tolerates_jittered_stamps() -> None:
 # --- end drift, tracking loss --------------------------------------------------------------------
 def test_end_drift_matches_evo_and_known_drift(pair) -> None:
     t_ref, ref, t_est, est = pair
-    i_ref, i_est = metrics.associate(t_ref, t_est, 0.01)
+    i_ref, i_est = metrics.match_stamps(t_ref, t_est, 0.01)
     Q, P = ref[i_ref], est[i_est]
     ours = metrics.end_drift(Q, P, t_est[i_est])
     r, e = evo_synced(t_ref, ref, t_est, est, 0.01)
@@ -256,16 +258,20 @@ def test_tracking_loss() -> None:
     assert res.to_dict() == {"frames": 8, "lost": 2, "lost_fraction": 0.25}
 
 
-def test_evaluate_trajectory_bundle(pair) -> None:
-    t_ref, ref, t_est, est = pair
-    ev = metrics.evaluate_trajectory(t_ref, ref, t_est, est, max_gap_s=0.01, rpe_delta_s=0.5)
-    assert ev.matched == len(t_est)
-    d = ev.to_dict()
-    assert d["ate"]["trans_m"]["rmse"] == ev.ate.trans_m.rmse
-    assert d["rpe_second"]["delta_unit"] == "seconds" and d["rpe_second"]["pairs"] >= 2
-    assert len(d["ate"]["alignment"]["T"]) == 4
-    with pytest.raises(ValueError, match="no timestamps match"):
-        metrics.evaluate_trajectory(t_ref, ref, t_est + 100, est)
+def test_se3_helpers_work_on_one_transform_and_on_a_batch(pair) -> None:
+    """The metrics use se3's batched inverse and angle; each matches the one-at-a-time form."""
+    _, ref, _, est = pair
+    batch = se3.inv(est[:5])
+    for k in range(5):
+        np.testing.assert_allclose(batch[k] @ est[k], np.eye(4), atol=1e-12)
+        np.testing.assert_allclose(se3.inv(est[k]), batch[k])
+    angles = se3.rotation_angle(se3.inv(ref[:5]) @ est[:5])
+    assert angles.shape == (5,)
+    singles = [se3.rotation_angle(se3.inv(ref[k]) @ est[k]) for k in range(5)]
+    assert all(isinstance(a, float) for a in singles)
+    np.testing.assert_allclose(angles, singles)
+    tiny = se3.exp(np.array([0, 0, 0, 1e-9, 0, 0]))  # where arccos of the trace gives 0
+    assert se3.rotation_angle(tiny) == pytest.approx(1e-9, rel=1e-6)
 
 
 # --- reconstruction ------------------------------------------------------------------------------

@@ -125,12 +125,39 @@ def test_raycast_matches_the_rendered_depth(box_scene, box_volume: TsdfVolume) -
         np.testing.assert_allclose(rc.vertex[ok][:, 2], rc.depth[ok], atol=1e-5)
         n_world = rc.normal[ok] @ poses[k][:3, :3].T
         assert np.median(np.abs(n_world).max(axis=1)) > 0.99  # box faces are axis-aligned
-        u16 = rc.depth_u16(1000.0)
-        assert u16.dtype == np.uint16 and np.abs(u16[ok] / 1000.0 - rc.depth[ok]).max() < 6e-4
     # default: the blocks of the last integration, enough for the last pose
     last = box_volume.raycast(poses[-1], INTR, W, H)
     truth = depths[-1] / 1000.0
     assert ((last.depth > 0) & (truth > 0)).sum() / (truth > 0).sum() > 0.97
+
+
+def test_open3d_is_quiet_only_inside_a_raycast(box_scene, box_volume: TsdfVolume) -> None:
+    """The level is lowered around Open3D's ray cast and restored, even by overlapping threads."""
+    import threading
+
+    from rvdslam.nodes.lib.o3d_verbosity import errors_only
+
+    poses = box_scene[1]
+    level = o3d.utility.VerbosityLevel.Warning
+    o3d.utility.set_verbosity_level(level)
+    box_volume.raycast(poses[0], INTR, W, H)
+    assert o3d.utility.get_verbosity_level() == level
+    inside, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        with errors_only():
+            inside.set()
+            release.wait(10)
+
+    t = threading.Thread(target=hold)
+    t.start()
+    inside.wait(10)
+    with errors_only():
+        assert o3d.utility.get_verbosity_level() == o3d.utility.VerbosityLevel.Error
+    assert o3d.utility.get_verbosity_level() == o3d.utility.VerbosityLevel.Error  # t inside
+    release.set()
+    t.join()
+    assert o3d.utility.get_verbosity_level() == level
 
 
 def test_raycast_of_any_image_size_finishes_and_crops(box_scene, box_volume: TsdfVolume) -> None:

@@ -20,8 +20,7 @@ import numpy as np
 
 from rvdslam.nodes.lib import tum
 from rvdslam.nodes.lib.calibration import Board, Calibration, calibrate, detect
-
-EXIT_FAILED, EXIT_USAGE = 1, 2
+from rvdslam.runtime.exits import EXIT_FAILED, EXIT_USAGE
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,8 +15,7 @@ from collections import defaultdict
 from typing import Any
 
 from rvdslam.nodes.drivers import backends
-
-EXIT_USAGE = 2
+from rvdslam.runtime.exits import EXIT_USAGE
 
 
 def realsense_devices() -> list[dict[str, Any]]:

@@ -14,11 +14,10 @@ from pathlib import Path
 from rvdslam.nodes.lib.evaluate import evaluate_files, format_report
 from rvdslam.nodes.lib.tum import TumFormatError
 from rvdslam.nodes.sinks.evaluator import EvaluatorParams
+from rvdslam.runtime.exits import EXIT_USAGE
 
 # the evaluator node's defaults, so that `eval` on a run's files reproduces its metrics.json
 NODE = {k: f.default for k, f in EvaluatorParams.model_fields.items()}
-
-EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:

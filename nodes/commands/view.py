@@ -19,7 +19,8 @@ from urllib.parse import quote
 
 import yaml
 
-EXIT_USAGE = 2
+from rvdslam.runtime.exits import EXIT_USAGE
+
 DEFAULT_FILE = "viewer.rrd"  # the rerun_viewer node's default `path` in `save` mode
 # the viewer keeps its usage-data prompt and analytics off when CI is set
 VIEWER_ENV = {"CI": "1", "RERUN_ANALYTICS": "0"}

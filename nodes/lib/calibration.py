@@ -52,7 +52,7 @@ def detect(gray: np.ndarray, board: Board) -> tuple[np.ndarray, np.ndarray] | No
     corners, ids, _, _ = cv2.aruco.CharucoDetector(charuco).detectBoard(gray)
     if ids is None or len(ids) < MIN_CHARUCO_CORNERS:
         return None
-    obj, img = charuco.matchImagePoints(corners, ids)
+    obj, img = charuco.matchImagePoints(corners, ids)  # type: ignore[call-overload]  # cv2 stubs: Mat only
     return obj.reshape(-1, 3).astype(np.float32), img.reshape(-1, 2).astype(np.float32)
 
 

@@ -186,7 +186,7 @@ def evaluate_files(
     if gt is not None and est is not None:
         t_gt, P_gt = tum.read_trajectory(gt)
         t_est, P_est = tum.read_trajectory(est)
-        i_gt, i_est = metrics.associate(t_gt, t_est, max_gap_s)
+        i_gt, i_est = metrics.match_stamps(t_gt, t_est, max_gap_s)
         if i_gt.size == 0:
             raise ValueError(f"{est}: no timestamp within {max_gap_s} s of one in {gt}")
         gt_assoc, est_assoc = P_gt[i_gt], P_est[i_est]

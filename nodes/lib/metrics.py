@@ -24,17 +24,19 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from rvdslam.nodes.lib import se3
 
 Alignment = Literal["se3", "sim3", "origin", "none"]
 
 
 # --- results -------------------------------------------------------------------------------------
+@dataclass
 class _Result:
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict: numpy scalars become floats, NaN None, nested results dicts."""
         out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+        for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, _Result):
                 v = v.to_dict()
@@ -151,50 +153,19 @@ class ReconstructionResult(_Result):
     gt_samples: int
 
 
-@dataclass
-class TrajectoryEvaluation(_Result):
-    """Everything the trajectory metrics give for one run."""
-
-    matched: int
-    ref_poses: int
-    est_poses: int
-    ate: ATEResult
-    rpe_frame: RPEResult | None
-    rpe_second: RPEResult | None
-    drift: DriftResult | None
-
-
-# --- small SE(3) helpers --------------------------------------------------------------------------
-def _inv(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms, (4,4) or (N,4,4)."""
-    R = T[..., :3, :3]
-    t = T[..., :3, 3]
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(R, -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _angle_deg(R: np.ndarray) -> np.ndarray:
-    """Rotation angles [deg] of (N,3,3) rotation matrices (the norm of their log)."""
-    return np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=-1))
-
-
 def relative_errors(
     ref: np.ndarray, est: np.ndarray, pairs: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Translation [m] and rotation [deg] of E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j) for index pairs."""
     i, j = pairs[:, 0], pairs[:, 1]
-    Q_rel = _inv(ref[i]) @ ref[j]
-    P_rel = _inv(est[i]) @ est[j]
-    E = _inv(Q_rel) @ P_rel
-    return np.linalg.norm(E[:, :3, 3], axis=1), _angle_deg(E[:, :3, :3])
+    Q_rel = se3.inv(ref[i]) @ ref[j]
+    P_rel = se3.inv(est[i]) @ est[j]
+    E = se3.inv(Q_rel) @ P_rel
+    return np.linalg.norm(E[:, :3, 3], axis=1), np.degrees(se3.rotation_angle(E))
 
 
 # --- association ---------------------------------------------------------------------------------
-def associate(
+def match_stamps(
     stamps_ref: np.ndarray, stamps_est: np.ndarray, max_gap_s: float = 0.02
 ) -> tuple[np.ndarray, np.ndarray]:
     """Index arrays (into ref, into est) of pairs matched by nearest timestamp within max_gap_s.
@@ -265,9 +236,9 @@ def align(ref: np.ndarray, est: np.ndarray, method: Alignment = "se3") -> Alignm
             T, c = umeyama(est[:, :3, 3], ref[:, :3, 3], with_scale=method == "sim3")
             return AlignmentResult(method, T, c)
         except ValueError:
-            return AlignmentResult("origin (umeyama degenerate)", ref[0] @ _inv(est[0]), 1.0)
+            return AlignmentResult("origin (umeyama degenerate)", ref[0] @ se3.inv(est[0]), 1.0)
     if method == "origin":
-        return AlignmentResult("origin", ref[0] @ _inv(est[0]), 1.0)
+        return AlignmentResult("origin", ref[0] @ se3.inv(est[0]), 1.0)
     if method == "none":
         return AlignmentResult("none", np.eye(4), 1.0)
     raise ValueError(f"unknown alignment {method!r} (se3, sim3, origin, none)")
@@ -358,14 +329,14 @@ def rpe(
 def end_drift(ref: np.ndarray, est: np.ndarray, stamps: np.ndarray | None = None) -> DriftResult:
     """Error of the estimated first->last relative pose (e.g. over one revolution)."""
     t_err, r_err = relative_errors(ref, est, np.array([[0, len(ref) - 1]]))
-    gt_rel = _inv(ref[0]) @ ref[-1]
+    gt_rel = se3.inv(ref[0]) @ ref[-1]
     path = float(np.sum(np.linalg.norm(np.diff(ref[:, :3, 3], axis=0), axis=1)))
     duration = float(stamps[-1] - stamps[0]) if stamps is not None and len(stamps) else 0.0
     return DriftResult(
         trans_m=float(t_err[0]),
         rot_deg=float(r_err[0]),
         gt_path_m=path,
-        gt_rot_deg=float(_angle_deg(gt_rel[None, :3, :3])[0]),
+        gt_rot_deg=float(np.degrees(se3.rotation_angle(gt_rel))),
         duration_s=duration,
     )
 
@@ -375,33 +346,6 @@ def tracking_loss(tracking_ok: np.ndarray) -> TrackingResult:
     ok = np.asarray(tracking_ok, dtype=bool)
     lost = int(np.count_nonzero(~ok))
     return TrackingResult(int(ok.size), lost, lost / ok.size if ok.size else float("nan"))
-
-
-def evaluate_trajectory(
-    stamps_ref: np.ndarray,
-    ref: np.ndarray,
-    stamps_est: np.ndarray,
-    est: np.ndarray,
-    max_gap_s: float = 0.02,
-    alignment: Alignment = "se3",
-    rpe_delta_frames: int = 1,
-    rpe_delta_s: float = 1.0,
-) -> TrajectoryEvaluation:
-    """Associate two trajectories and compute ATE, RPE per frame and per second, end drift."""
-    i_ref, i_est = associate(stamps_ref, stamps_est, max_gap_s)
-    if i_ref.size == 0:
-        raise ValueError(f"no timestamps match within {max_gap_s} s")
-    Q, P, t = ref[i_ref], est[i_est], np.asarray(stamps_est, dtype=float)[i_est]
-    enough = len(Q) >= 2
-    return TrajectoryEvaluation(
-        matched=int(i_ref.size),
-        ref_poses=len(ref),
-        est_poses=len(est),
-        ate=ate(Q, P, alignment),
-        rpe_frame=rpe(Q, P, rpe_delta_frames, "frames") if enough else None,
-        rpe_second=rpe(Q, P, rpe_delta_s, "seconds", stamps=t) if enough else None,
-        drift=end_drift(Q, P, t) if enough else None,
-    )
 
 
 # --- reconstruction metrics ----------------------------------------------------------------------

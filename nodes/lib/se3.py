@@ -17,11 +17,13 @@ def make(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray
 
 
 def inv(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid transform."""
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3] = R.T
-    out[:3, 3] = -R.T @ t
+    """Inverse of rigid transforms, (4,4) or (N,4,4)."""
+    T = np.asarray(T, dtype=float)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
     return out
 
 
@@ -56,10 +58,15 @@ def log(T: np.ndarray) -> np.ndarray:
     return np.concatenate([V_inv @ T[:3, 3], w])
 
 
-def rotation_angle(T: np.ndarray) -> float:
-    """Rotation angle of a transform in radians."""
-    c = (np.trace(T[:3, :3]) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+def rotation_angle(T: np.ndarray) -> float | np.ndarray:
+    """Rotation angle [rad] of a transform or rotation, (4,4)/(3,3) or (N,4,4)/(N,3,3).
+
+    The norm of the rotation's log (scipy), exact near 0 where arccos((tr R - 1) / 2) loses
+    half the digits.
+    """
+    R = np.asarray(T, dtype=float)[..., :3, :3]
+    angles = np.linalg.norm(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec(), axis=-1)
+    return float(angles[0]) if R.ndim == 2 else angles.reshape(R.shape[:-2])
 
 
 def to_tum(T: np.ndarray) -> np.ndarray:

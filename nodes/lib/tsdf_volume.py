@@ -2,7 +2,7 @@
 
 The one TSDF implementation of rvdslam: the `tsdf` mapper node and the frame-to-model tracker
 both use this class, so a fix to one is a fix to both. (The legacy `ScalableTSDFVolume`
-integrates nothing in the Open3D 0.20 wheel; see DESIGN.md.)
+integrated nothing in the Open3D 0.20 wheel when the mapper was written, hence the `t` API.)
 
 Memory grows with the observed surface, not with the number of frames: voxels live in blocks
 of `block_resolution`^3 allocated in a hash map on first sight of the surface; `block_count` is
@@ -24,13 +24,10 @@ from pydantic import Field
 
 from rvdslam.nodes.lib import se3
 from rvdslam.nodes.lib.messages import Mesh
+from rvdslam.nodes.lib.o3d_verbosity import errors_only
 from rvdslam.runtime.node import Params
 
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy [px]
-
-# Open3D's ray caster reports each growth of its range map as a warning, several per frame
-# when the model grows: noise for users, so only errors are shown.
-o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
 
 
 class VolumeParams(Params):
@@ -102,10 +99,6 @@ class Raycast:
     vertex: np.ndarray | None = None
     normal: np.ndarray | None = None
 
-    def depth_u16(self, depth_scale: float = 1000.0) -> np.ndarray:
-        """The depth as a uint16 image in `1/depth_scale` m, as `RGBDFrame.depth` holds it."""
-        return np.clip(np.rint(self.depth * depth_scale), 0, 65535).astype(np.uint16)
-
 
 def _image(array: np.ndarray, device: o3c.Device | None = None) -> o3d.t.geometry.Image:
     """Wrap a numpy image for Open3D without copying (copies only if not C-contiguous);
@@ -154,9 +147,9 @@ class TsdfVolume:
     def reset(self) -> None:
         """Forget the map (a fresh, empty grid; the old one's memory is released)."""
         if self.color:
-            names = ("tsdf", "weight", "color")
-            dtypes = (o3c.float32, o3c.uint16, o3c.uint16)
-            channels = (1, 1, 3)
+            names: tuple[str, ...] = ("tsdf", "weight", "color")
+            dtypes: tuple[o3c.Dtype, ...] = (o3c.float32, o3c.uint16, o3c.uint16)
+            channels: tuple[int, ...] = (1, 1, 3)
         else:
             names, dtypes, channels = ("tsdf", "weight"), (o3c.float32, o3c.float32), (1, 1)
         self.grid = o3d.t.geometry.VoxelBlockGrid(
@@ -285,19 +278,22 @@ class TsdfVolume:
         # Open3D reads its range map at (u/8, v/8) and may march forever past it when the image
         # size is not a multiple of 8 (Open3D issue 6821): render padded, crop after
         w8, h8 = -(-int(width) // 8) * 8, -(-int(height) // 8) * 8
-        result = self.grid.ray_cast(
-            blocks,
-            self._K(*intrinsics),
-            extrinsic,
-            w8,
-            h8,
-            attributes,
-            1.0,  # depth_scale: depth comes back in metres
-            depth_min,
-            self.depth_max if depth_max is None else depth_max,
-            self.weight_threshold,
-            self.trunc,
-        )
+        # Open3D's ray caster reports each growth of its range map as a warning, several per
+        # frame when the model grows: noise for users, so only its errors are shown
+        with errors_only():
+            result = self.grid.ray_cast(
+                blocks,
+                self._K(*intrinsics),
+                extrinsic,
+                w8,
+                h8,
+                attributes,
+                1.0,  # depth_scale: depth comes back in metres
+                depth_min,
+                self.depth_max if depth_max is None else depth_max,
+                self.weight_threshold,
+                self.trunc,
+            )
         crop = (slice(0, int(height)), slice(0, int(width)))
         return Raycast(
             depth=np.ascontiguousarray(result["depth"].numpy()[..., 0][crop]),
