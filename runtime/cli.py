@@ -247,7 +247,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _endpoints(args: argparse.Namespace, graph: Graph) -> dict[str, list[str]]:
+def _endpoints(args: argparse.Namespace, graph: Graph) -> dict[str, Any]:
     """Endpoints for this process from --listen/--connect, the hosts file or `machines:`."""
     ep = {
         "listen": list(args.listen),

@@ -112,7 +112,7 @@ def draw_matplotlib(graph: Graph, out: Path) -> Path:
             )
     for name, (x, y) in pos.items():
         spec = graph.nodes[name]
-        face = colour.get(spec.machine, "white")
+        face = colour.get(spec.machine or "", "white")
         label = _label(graph, name).replace("\\n", "\n")
         ax.text(
             x,
