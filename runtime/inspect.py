@@ -26,7 +26,7 @@ import numpy as np
 from rvdslam.runtime import active, control, keys, live_params
 from rvdslam.runtime.bus import open_session
 from rvdslam.runtime.codec import CodecError, decode
-from rvdslam.runtime.exit_codes import EXIT_FAILED, EXIT_USAGE
+from rvdslam.runtime.exits import EXIT_FAILED, EXIT_USAGE
 
 
 class InspectError(Exception):
