@@ -1,16 +1,17 @@
 """Hostile graph files are refused quickly, in little memory, with exit 2 and a specific message.
 
-Each case runs `rvdslam check` in its own process; its peak memory is that process's own
-`ru_maxrss` (from `os.wait4`), not the test runner's.
+Each case runs `rvdslam check` in its own process, started by a small Python process that
+reports its peak RSS: a child's `ru_maxrss` includes the RSS of the process that forked it
+(Linux keeps the high-water mark across exec), so measured straight from the test runner it
+would count pytest's own few hundred MB.
 """
 
 from __future__ import annotations
 
 import itertools
-import os
 import subprocess
 import sys
-import threading
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -30,22 +31,28 @@ BOMB = "".join(
 BOMB = 'a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]\n' + BOMB + GOOD_NODES
 
 
+# run argv, then write the child's peak RSS [KB] to the file named by argv[1]
+MEASURE = (
+    "import os, subprocess, sys\n"
+    "child = subprocess.Popen(sys.argv[2:])\n"
+    "_, status, usage = os.wait4(child.pid, 0)\n"
+    "open(sys.argv[1], 'w').write(str(usage.ru_maxrss))\n"
+    "sys.exit(os.waitstatus_to_exitcode(status))\n"
+)
+
+
 def check(graph: Path, cwd: Path = REPO) -> tuple[int, str, float]:
     """Exit code, stderr and peak RSS in MB of `rvdslam check GRAPH` run in `cwd`."""
-    proc = subprocess.Popen(
-        [str(RVDSLAM), "check", str(graph)],
-        cwd=cwd,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    killer = threading.Timer(60, proc.kill)  # a generous guard against a hang, not a timing
-    killer.start()
-    err = proc.stderr.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    killer.cancel()
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, err, usage.ru_maxrss / 1024
+    with tempfile.NamedTemporaryFile(suffix=".rss") as rss:
+        proc = subprocess.run(
+            [sys.executable, "-c", MEASURE, rss.name, str(RVDSLAM), "check", str(graph)],
+            cwd=cwd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,  # a generous guard against a hang, not a timing
+        )
+        return proc.returncode, proc.stderr, int(Path(rss.name).read_text()) / 1024
 
 
 def expect_refused(graph: Path, fragments: list[str], cwd: Path = REPO) -> None:
