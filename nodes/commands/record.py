@@ -60,6 +60,9 @@ def first_frames_output(graph: Graph) -> str | None:
     return None
 
 
+RECORD_QUEUE = 64
+
+
 def write_beside(original: Path, raw: dict) -> Path:
     """The graph with its recorder, written beside the original (so relative paths and
     plug-ins resolve the same), or in a temporary folder when that one is not writable."""
@@ -94,7 +97,10 @@ def main(argv: list[str]) -> int:
         raw["nodes"] = {keep: raw["nodes"][keep]}
     raw["nodes"]["recorder"] = {
         "type": "recorder",
-        "inputs": {"frames": source},
+        # lossless with room for ~2 s of a 30 Hz sensor even in a realtime graph: the recorder
+        # writes in its own thread and a burst waits in the queue instead of being dropped;
+        # only a full queue holds the source back (a live source then counts its drops)
+        "inputs": {"frames": {"from": source, "mode": "lossless", "queue": RECORD_QUEUE}},
         "params": {"path": args.to},
     }
     raw.setdefault("name", graph.name)  # the run folder keeps the graph's name
