@@ -158,7 +158,35 @@ def recorder_fps(frames: int) -> float:
     return fps
 
 
+def stereo_depth_error(frames: int) -> tuple[float, float, float]:
+    """Median and p95 |error| [m] of SGBM stereo depth (scenario stereo mode, 12 cm baseline)
+    against the noise-free rendered depth where the target is about 2 m away, over `frames`
+    frames 3 deg apart, and the fraction of those pixels that got a depth."""
+    import numpy as np
+
+    from rvdslam.nodes.filters.stereo_depth import StereoDepth
+
+    s = Scenario(frames=frames, spin_rate_dps=45.0, stereo_baseline_m=0.12, noise=False)
+    node = StereoDepth(num_disparities=64, block_size=5)
+    errors, covered, total = [], 0, 0
+    for step in s.generate():
+        truth = step["frames"]
+        est = node.process("pairs", step["stereo"])["frames"].depth_m()
+        gt = truth.depth_m()
+        near = (gt > 0) & (np.abs(gt - 2.0) < 0.4)
+        ok = near & (est > 0)
+        errors.append(np.abs(est[ok] - gt[ok]))
+        covered, total = covered + int(ok.sum()), total + int(near.sum())
+    e = np.concatenate(errors)
+    return float(np.median(e)), float(np.percentile(e, 95)), covered / total
+
+
 def sensor_figures(frames: int) -> None:
+    median, p95, valid = stereo_depth_error(10)
+    print(
+        f"stereo_sgbm_depth_error_2m_median {median * 1000:.1f} mm (p95 {p95 * 1000:.1f} mm, "
+        f"{valid:.0%} of target pixels matched)"
+    )
     for w, h in ((640, 480), (848, 480)):
         for compress in (True, False):
             for align in ("depth_to_color", "none"):
