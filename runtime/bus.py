@@ -186,7 +186,8 @@ class Inlet:
         if taken is None:
             return
         msg, header = taken
-        meta = header.get("meta") if isinstance(header.get("meta"), dict) else {}
+        raw = header.get("meta")
+        meta: dict[str, Any] = raw if isinstance(raw, dict) else {}
         if msg is None:
             count = meta.get("count")
             self.deliver_eos(count if isinstance(count, int) else 0)

@@ -60,21 +60,26 @@ class Screen:
         try:
             msg, header = decode(sample.payload.to_bytes())
         except Exception as exc:  # whatever a payload does, it must not reach Zenoh's thread
-            return self._reject("undecodable", str(exc))
+            self._reject("undecodable", str(exc))
+            return None
         if msg is None and header.get("control") != EOS:
-            return self._reject("undecodable", f"unknown control {header.get('control')!r}")
+            self._reject("undecodable", f"unknown control {header.get('control')!r}")
+            return None
         if msg is not None and self.accepts is not None and not isinstance(msg, self.accepts):
-            return self._reject("type", f"a {type(msg).__name__}, not a {self.accepts.__name__}")
+            self._reject("type", f"a {type(msg).__name__}, not a {self.accepts.__name__}")
+            return None
         self._known.wait(PRODUCER_WAIT_S)
         source = source_of(sample)
         if self.producer != ANY and (self.producer is None or source != self.producer):
-            return self._reject("foreign", f"from session {source or '(unnamed)'}")
+            self._reject("foreign", f"from session {source or '(unnamed)'}")
+            return None
         if msg is None:
             return msg, header
         seq = header.get("meta", {}).get("lseq")
         with self._lock:
             if not isinstance(seq, int) or seq <= self._last_seq:
-                return self._reject("sequence", f"number {seq!r} after {self._last_seq}")
+                self._reject("sequence", f"number {seq!r} after {self._last_seq}")
+                return None
             self._last_seq = seq
         return msg, header
 
