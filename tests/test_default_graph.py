@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
+import yaml
 
+from rvdslam.nodes.drivers import backends
 from rvdslam.nodes.lib import tum
 from rvdslam.runtime.graph import load_graph
 from tests.conftest import REPO, read_summary, rvdslam
@@ -15,8 +17,16 @@ from tests.conftest import REPO, read_summary, rvdslam
 GRAPHS = sorted(p for p in (REPO / "graphs").glob("*.yaml") if not p.name.startswith("sweep_"))
 
 
+def missing_backend(path: Path) -> str | None:
+    """The sensor backend a graph's node needs and this machine lacks (live graphs), if any."""
+    types = {n.get("type") for n in yaml.safe_load(path.read_text())["nodes"].values()}
+    return next((t for t in sorted(types) if t in backends.missing()), None)
+
+
 @pytest.mark.parametrize("path", GRAPHS, ids=[p.stem for p in GRAPHS])
 def test_shipped_graph_validates(path: Path) -> None:
+    if (kind := missing_backend(path)) is not None:  # its install message: tests/test_kinect2.py
+        pytest.skip(f"{path.name} needs the {kind} backend, not installed here")
     graph = load_graph(path)
     assert graph.nodes
 
