@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from rvdslam.nodes.drivers import backends
 from rvdslam.runtime.cli import _endpoints, build_parser, main
 from rvdslam.runtime.graph import load_graph
 from rvdslam.runtime.registry import catalog, resolve
@@ -19,9 +20,16 @@ from tests.conftest import CLI, REPO, read_summary, rvdslam
 def test_every_builtin_node_loads_and_documents_itself(capsys) -> None:
     assert main(["nodes"]) == 0
     listing = capsys.readouterr().out
+    missing = backends.missing()  # sensor nodes whose library is not installed here
+    for line in listing.splitlines():
+        if "cannot load" in line:
+            name = line.split()[0]
+            assert name in missing and missing[name] in line, line
     for name in catalog():
+        if name in missing:
+            continue
         cls = resolve(name)
-        assert name in listing and "cannot load" not in listing
+        assert name in listing
         assert cls.doc(), f"{name} has no docstring"
         assert main(["nodes", name]) == 0
         detail = capsys.readouterr().out
