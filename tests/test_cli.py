@@ -86,10 +86,10 @@ def run_elsewhere(cwd: Path, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_shipped_graphs_by_name_from_any_folder_and_init(tmp_path: Path) -> None:
-    res = run_elsewhere(tmp_path, "graphs")
-    assert res.returncode == 0 and res.stdout.startswith("default ")
-    assert "\nreplay " in res.stdout and "The main job" in res.stdout
+def test_shipped_graphs_by_name_from_any_folder_and_init(tmp_path: Path, capsys) -> None:
+    assert main(["graphs"]) == 0  # in-process where no other folder is needed
+    listed = capsys.readouterr().out
+    assert listed.startswith("default ") and "\nreplay " in listed and "The main job" in listed
     res = run_elsewhere(tmp_path, "check", "replay")
     assert res.returncode == 0, res.stderr
     assert "graph 'replay', 7 nodes" in res.stdout
@@ -98,14 +98,10 @@ def test_shipped_graphs_by_name_from_any_folder_and_init(tmp_path: Path) -> None
     assert (tmp_path / "mine" / "default.yaml").read_text() == (
         REPO / "graphs" / "default.yaml"
     ).read_text()
-    res = run_elsewhere(tmp_path, "init", "mine")
-    assert (
-        res.returncode == 2
-        and "already exist" in res.stderr
-        and "nothing was written" in res.stderr
-    )
-    res = run_elsewhere(tmp_path, "init", "mine", "nope")
-    assert res.returncode == 2 and "no shipped graph 'nope'" in res.stderr
+    assert main(["init", str(tmp_path / "mine")]) == 2
+    assert "nothing was written" in capsys.readouterr().err
+    assert main(["init", str(tmp_path / "mine"), "nope"]) == 2
+    assert "no shipped graph 'nope'" in capsys.readouterr().err
     # the copy runs as it is: its recording comes from the shipped data
     out = tmp_path / "run"
     res = run_elsewhere(

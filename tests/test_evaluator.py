@@ -145,10 +145,12 @@ def test_mesh_is_aligned_with_the_trajectory(tmp_path: Path, how: str, method: s
     assert s["reconstruction"]["mesh_alignment"] == method
 
 
-def test_missing_gt_mesh_is_a_clear_error_after_writing_the_rest(tmp_path: Path) -> None:
-    # the mesh is looked for at the end (a source of the same run may write it), then it fails
+def test_missing_gt_mesh_is_a_clear_error_after_writing_the_rest(tmp_path: Path, caplog) -> None:
+    # the mesh is looked for at the end (a source of the same run may write it), then it fails;
+    # a warning at the first pose already says it is nowhere yet
     node = Evaluator(context=NodeContext(out_dir=tmp_path), gt_mesh="nope.ply")
     node.process("poses", Pose(seq=0, stamp=0.0, T=np.eye(4), gt_pose=np.eye(4)))
+    assert "gt_mesh 'nope.ply' not found" in caplog.text
     with pytest.raises(FileNotFoundError, match="nope.ply"):
         node.finish()
     written = json.loads((tmp_path / "metrics.json").read_text())

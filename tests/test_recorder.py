@@ -137,9 +137,9 @@ def test_scenario_into_an_existing_recording_refuses_or_replaces_it(tmp_path) ->
     from tests.conftest import rvdslam
 
     out = tmp_path / "rec"
+    small = {"width": 64, "height": 48}
+    write_scenario(out, {**small, "frames": 5}, progress=False)  # in-process: no start-up cost
     args = ("scenario", "--out", str(out), "--quiet", "--set", "width=64", "--set", "height=48")
-    res = rvdslam(*args, "--set", "frames=5")
-    assert res.returncode == 0, res.stderr
     (out / "notes.md").write_text("mine")  # not part of the recording: must survive --force
     res = rvdslam(*args, "--set", "frames=2")
     assert res.returncode == 2 and "already holds a recording" in res.stderr

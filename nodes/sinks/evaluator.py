@@ -92,10 +92,23 @@ class Evaluator(Sink):
                 "source write it (scenario: target_path)"
             )
 
+    def _check_gt_mesh(self) -> None:
+        """At the first pose (a source writes its mesh before its first frame): say now, not
+        only after the whole run, that the ground-truth mesh is nowhere to be found."""
+        if self.params.gt_mesh and not locate_gt_mesh(self.ctx, self.params.gt_mesh).exists():
+            self.ctx.log.warning(
+                "%s: gt_mesh %r not found (run folder, beside the graph, shipped data): the mesh "
+                "metrics will fail at the end unless a node of this run writes it",
+                self.ctx.name,
+                self.params.gt_mesh,
+            )
+
     # --- input -------------------------------------------------------------------------------
     def process(self, port: str, msg: Pose | Mesh) -> Emitted:
         if port == "poses":
             assert isinstance(msg, Pose)
+            if not self.est:
+                self._check_gt_mesh()
             if self.est and restarted(self.est[-1], msg.T):
                 self.restarts.append(float(msg.stamp))
             self.stamps.append(float(msg.stamp))
