@@ -9,16 +9,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # files only: never open a window, works without a display
+from rvdslam.nodes.lib import metrics
+from rvdslam.runtime.results import label_and_value
 
-import matplotlib.pyplot as plt  # noqa: E402 - after choosing the backend
-import numpy as np  # noqa: E402
-
-from rvdslam.nodes.lib import metrics  # noqa: E402
-from rvdslam.runtime.results import label_and_value  # noqa: E402
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
 
 ERROR_CAP_M = 0.02  # the mesh colour scale ends here: errors above 2 cm are all dark red
 
@@ -114,8 +113,23 @@ def _headline(ax: plt.Axes, d: ReportData) -> None:
     ax.set_title("headline metrics")
 
 
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the file-only backend, imported when a report is drawn.
+
+    At module level it cost `rvdslam check` 1.7 s (python -X importtime): the report node's
+    module is imported to validate any graph that names it.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: never open a window, works without a display
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
+
+
 def draw(d: ReportData, path: Path) -> Path:
     """Write the six-panel report to `path` (PNG) and return it."""
+    plt = _pyplot()
     fig = plt.figure(figsize=(16, 9), dpi=100)
     fig.suptitle(d.title)
     if len(d.gt):
