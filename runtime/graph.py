@@ -40,7 +40,7 @@ from rvdslam.runtime.graph_schema import (
 from rvdslam.runtime.messages import Status, is_compatible
 from rvdslam.runtime.node import Node, Params, Source
 from rvdslam.runtime.nodeinfo import param_hint
-from rvdslam.runtime.registry import UnknownNodeType, resolve, suggest
+from rvdslam.runtime.registry import UnknownNodeType, did_you_mean, resolve, suggest
 
 __all__ = ["MODES", "TELEMETRY", "Graph", "GraphError", "GraphIssue", "load_graph", "validate"]
 TELEMETRY = "@telemetry"  # an input wired here receives every node's Status, about once a second
@@ -341,8 +341,7 @@ class _Validator:
                 continue
             entry = entries.get(node)
             if entry is None:
-                close = suggest(node, [str(n) for n in entries])
-                hint = f"did you mean {close!r}?" if close else None
+                hint = did_you_mean(node, [str(n) for n in entries])
                 self.add(f"--set {item!r}: no node named {node!r}", hint=hint)
                 continue
             if not isinstance(entry, dict):
@@ -391,13 +390,12 @@ class _Validator:
                 )
         params = self._params(name, cls, params_raw, path)
         if entry.machine and machines and entry.machine not in machines:
-            close = suggest(entry.machine, list(machines))
             self.add(
                 f"machine {entry.machine!r} is not in the graph's `machines:`",
                 node=name,
                 fld="machine",
                 path=(*path, "machine"),
-                hint=f"did you mean {close!r}?" if close else f"known: {', '.join(machines)}",
+                hint=did_you_mean(entry.machine, list(machines), f"known: {', '.join(machines)}"),
             )
         compress = self._compress(name, cls, entry.compress, path)
         if params is None:
@@ -416,15 +414,16 @@ class _Validator:
                 key = ".".join(str(x) for x in err["loc"]) or "params"
                 top = str(err["loc"][0]) if err["loc"] else ""
                 if err["type"] == "extra_forbidden":
-                    close = suggest(top, fields)
                     self.add(
                         f"unknown param {top!r} for node type {cls.__name__}",
                         node=name,
                         fld=f"params.{key}",
                         path=(*path, "params", top),
-                        hint=f"did you mean {close!r}?"
-                        if close
-                        else (f"it takes: {', '.join(fields)}" if fields else "it takes no params"),
+                        hint=did_you_mean(
+                            top,
+                            fields,
+                            f"it takes: {', '.join(fields)}" if fields else "it takes no params",
+                        ),
                     )
                 else:
                     self.add(
@@ -512,15 +511,14 @@ class _Validator:
     ) -> None:
         node, fld = spec.name, f"inputs.{port}"
         if port not in spec.cls.inputs:
-            close = suggest(port, list(spec.cls.inputs))
             self.add(
                 f"{spec.type} has no input {port!r}",
                 node=node,
                 fld=fld,
                 path=path,
-                hint=f"did you mean {close!r}?"
-                if close
-                else f"inputs: {', '.join(spec.cls.inputs) or 'none'}",
+                hint=did_you_mean(
+                    port, list(spec.cls.inputs), f"inputs: {', '.join(spec.cls.inputs) or 'none'}"
+                ),
             )
             return
         in_mode = wiring.mode or mode
@@ -565,25 +563,25 @@ class _Validator:
         src_name, src_port = wiring.split("/")
         src = specs.get(src_name)
         if src is None:
-            close = suggest(src_name, list(specs))
             self.add(
                 f"wired to missing node {src_name!r}",
                 node=node,
                 fld=fld,
                 path=path,
-                hint=f"did you mean {close!r}?" if close else f"nodes: {', '.join(specs)}",
+                hint=did_you_mean(src_name, list(specs), f"nodes: {', '.join(specs)}"),
             )
             return None
         if src_port not in src.cls.outputs:
-            close = suggest(src_port, list(src.cls.outputs))
             self.add(
                 f"node {src_name!r} ({src.type}) has no output {src_port!r}",
                 node=node,
                 fld=fld,
                 path=path,
-                hint=f"did you mean {close!r}?"
-                if close
-                else f"outputs: {', '.join(src.cls.outputs) or 'none'}",
+                hint=did_you_mean(
+                    src_port,
+                    list(src.cls.outputs),
+                    f"outputs: {', '.join(src.cls.outputs) or 'none'}",
+                ),
             )
             return None
         produced, consumed = src.cls.outputs[src_port], spec.cls.inputs[port]

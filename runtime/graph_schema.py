@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 from pydantic_core import ErrorDetails, PydanticCustomError
 
-from rvdslam.runtime.registry import suggest
+from rvdslam.runtime.registry import did_you_mean
 
 MODES = ("lossless", "realtime")
 Mode = Literal["lossless", "realtime"]
@@ -165,9 +165,8 @@ def _issue(
     return GraphIssue(message, node, fld, line, hint)
 
 
-def _unknown(key: str, valid: Sequence[str]) -> str:
-    close = suggest(key, valid)
-    return f"did you mean {close!r}?" if close else f"valid keys: {', '.join(valid)}"
+def _unknown(key: str, valid: Sequence[str]) -> str | None:
+    return did_you_mean(key, valid, f"valid keys: {', '.join(valid)}")
 
 
 def _graph_issue(err: ErrorDetails, lines: Lines) -> GraphIssue:

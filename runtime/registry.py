@@ -51,6 +51,12 @@ def suggest(name: str, choices: Sequence[str]) -> str | None:
     return close[0] if close else None
 
 
+def did_you_mean(name: str, choices: Sequence[str], otherwise: str | None = None) -> str | None:
+    """A "did you mean 'x'?" hint for `name`, or `otherwise` when nothing is close."""
+    close = suggest(name, choices)
+    return f"did you mean {close!r}?" if close else otherwise
+
+
 def _import(module_name: str, plugin_dirs: Sequence[Path]) -> ModuleType:
     """Import from sys.path, else load the top-level package from one of `plugin_dirs`.
 
