@@ -336,8 +336,10 @@ def _print_outcome(out: Path, code: int) -> None:
 
         console.print(f"no summary written in {out} ({free_space_note(out / 'summary.json')})")
         return
-    for failure in summary.get("failures", []):
-        console.print(f"[red]failure:[/] {failure['message']}", markup=True)
+    for failure in summary.get("failures", []):  # logged in full above: one line each here
+        first, _, rest = str(failure["message"]).partition("\n")
+        more = " (details above and in run.log)" if rest.strip() else ""
+        console.print(f"[red]failure:[/] {escape(first)}{more}", markup=True)
     if code == EXIT_USAGE:
         console.print("nothing ran: fix the node's params or inputs above and run again")
         return

@@ -86,6 +86,9 @@ def test_a_run_whose_writer_hits_a_full_disk_fails_and_still_writes_its_summary(
     res = rvdslam("run", str(graph), "--out", str(out), env=env)
     assert res.returncode == 1, res.stderr
     assert "trajectory.txt: write failed" in res.stderr and "disk is full" in res.stderr
+    # the traceback once (the log), then one line in the outcome that points at it
+    assert res.stderr.count("rvdslam.runtime.files.WriteError: ") == 1
+    assert "failure: node 'traj' failed: (details above and in run.log)" in res.stderr
     summary = read_summary(out)
     assert summary["status"] == "failed"
     assert any("trajectory.txt: write failed" in f["message"] for f in summary["failures"])
