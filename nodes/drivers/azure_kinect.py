@@ -18,15 +18,12 @@ import numpy as np
 from pydantic import Field
 
 from rvdslam.nodes.drivers import backends
+from rvdslam.nodes.drivers.backends import SensorError
 from rvdslam.nodes.drivers.sensor_frames import azure_rgbd, camera_intrinsics
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Source
 
 o3d = backends.require("azure_kinect")
-
-
-class SensorError(RuntimeError):
-    """The Azure Kinect could not be opened or stopped delivering frames."""
 
 
 class AzureKinect(Source):

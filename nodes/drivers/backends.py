@@ -1,4 +1,5 @@
-"""The optional sensor libraries: which are importable, and what to install when one is not.
+"""The optional sensor libraries: which are importable, what to install when one is not, and
+the error every sensor source raises when its device fails (`SensorError`).
 
 Each sensor node imports its library through `require`, so a missing library gives the same
 one-paragraph install message wherever it is noticed (`rvdslam nodes NAME`, `check`, `run`,
@@ -47,6 +48,10 @@ BACKENDS: dict[str, Backend] = {
         library="libk4a.so",  # Open3D dlopens it on connect and aborts the process without it
     ),
 }
+
+
+class SensorError(RuntimeError):
+    """A sensor could not be opened or stopped delivering frames (every sensor source)."""
 
 
 class BackendMissing(ImportError):

@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import Field
 
 from rvdslam.nodes.drivers import backends
+from rvdslam.nodes.drivers.backends import SensorError
 from rvdslam.nodes.drivers.sensor_frames import KINECT2_DEPTH_SIZE, Kinect2Params, kinect2_rgbd
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Source
@@ -29,10 +30,6 @@ PIPELINES = {
     "opencl": "OpenCLPacketPipeline",
     "cuda": "CudaPacketPipeline",
 }
-
-
-class SensorError(RuntimeError):
-    """The Kinect stopped delivering frames or could not be opened."""
 
 
 class Kinect2(Source):

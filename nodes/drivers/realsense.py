@@ -27,6 +27,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from rvdslam.nodes.drivers import backends
+from rvdslam.nodes.drivers.backends import SensorError
 from rvdslam.nodes.drivers.sensor_frames import opencv_distortion
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.lib.tum import RecordingError
@@ -38,10 +39,6 @@ Preset = Literal["custom", "default", "hand", "high_accuracy", "high_density", "
 
 
 KINDS = {rs.stream.depth: "depth", rs.stream.color: "color", rs.stream.infrared: "ir"}
-
-
-class SensorError(RuntimeError):
-    """The sensor stopped delivering frames (disconnected, or a broken recording)."""
 
 
 class RealSense(Source):
