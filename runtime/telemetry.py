@@ -90,47 +90,52 @@ def _store(latest: dict[str, dict[str, Any]], sample: zenoh.Sample) -> None:
     latest[node] = {**status, "run": run}
 
 
+# the status table's columns, shared by `rvdslam status` and any view of the same statuses
+# (the viewer's markdown table): (header, status key, format)
+COLUMNS = (
+    ("node", "node", "{}"),
+    ("type", "type", "{}"),
+    ("state", "state", "{}"),
+    ("in", "in", "{}"),
+    ("out", "out", "{}"),
+    ("rate Hz", "rate_hz", "{:.1f}"),
+    ("queue", "queue", "{}"),
+    ("drops", "drops", "{}"),
+    ("rejected", "rejected", "{}"),
+    ("latency ms", "latency_ms", "{:.1f}"),
+    ("last error", "error", "{}"),
+)
+_LEFT = ("node", "type", "state", "last error")
+
+
+def cell(status: dict[str, Any], key: str, fmt: str) -> str:
+    """One status field as table text: '-' when a number is missing, '' for missing text."""
+    value = status.get(key)
+    if value is None or value == "":
+        return "" if key in ("type", "error") else "-"
+    try:
+        return fmt.format(value)
+    except (TypeError, ValueError):
+        return str(value)
+
+
 def table(statuses: dict[str, dict[str, Any]], run: str = "") -> Table:
     """The status table of one run: a row per node."""
     t = Table(title=f"rvdslam run {run}".rstrip(), expand=False)
-    for col in (
-        "node",
-        "type",
-        "state",
-        "in",
-        "out",
-        "rate Hz",
-        "queue",
-        "drops",
-        "rejected",
-        "latency ms",
-        "last error",
-    ):
-        t.add_column(
-            col, justify="right" if col not in ("node", "type", "state", "last error") else "left"
-        )
+    for header, _, _ in COLUMNS:
+        t.add_column(header, justify="left" if header in _LEFT else "right")
     now = time.time()
     for key in sorted(statuses):
         s = statuses[key]
+        cells = [cell(s, k, f) for _, k, f in COLUMNS]
+        cells[0] = key
         stale = now - s.get("time", now) > 3 * PERIOD_S
         state = s.get("state", "?") + (" (silent)" if stale else "")
         style = {"error": "red", "paused": "yellow", "running": "green"}.get(
             str(s.get("state")), ""
         )
-        lat = s.get("latency_ms")
-        t.add_row(
-            key,
-            s.get("type", ""),
-            f"[{style}]{state}[/]" if style else state,
-            str(s.get("in", 0)),
-            str(s.get("out", 0)),
-            f"{s.get('rate_hz', 0):.1f}",
-            str(s.get("queue", 0)),
-            str(s.get("drops", 0)),
-            str(s.get("rejected", 0)),
-            "-" if lat is None else f"{lat:.1f}",
-            s.get("error") or "",
-        )
+        cells[2] = f"[{style}]{state}[/]" if style else state
+        t.add_row(*cells)
     return t
 
 

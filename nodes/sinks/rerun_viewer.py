@@ -17,6 +17,7 @@ from pydantic import Field
 from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
 from rvdslam.runtime.messages import Status
 from rvdslam.runtime.node import Emitted, Params, Sink
+from rvdslam.runtime.telemetry import COLUMNS, cell
 
 # Entity paths: the 3D scene lives under `world` (the map frame, optical: x right, y down,
 # z forward), the 2D inputs before filtering under `input`, time series under `plots`, the
@@ -39,19 +40,6 @@ TRACKING = "plots/tracking"
 # telemetry figures plotted per node, as `plots/<key>/<node>`: (status key, legend suffix)
 NODE_SERIES = {"rate_hz": "", "queue": " queue", "drops": " drops", "latency_ms": ""}
 # the status table's columns: (heading, status key, format)
-TABLE = (
-    ("node", "node", "{}"),
-    ("type", "type", "{}"),
-    ("state", "state", "{}"),
-    ("in", "in", "{}"),
-    ("out", "out", "{}"),
-    ("rate Hz", "rate_hz", "{:.1f}"),
-    ("queue", "queue", "{}"),
-    ("drops", "drops", "{}"),
-    ("latency ms", "latency_ms", "{:.0f}"),
-    ("error", "error", "{}"),
-)
-
 # Rerun 0.41 keeps analytics off when its config says so (`rerun analytics disable`) or when
 # `CI` is set; the spawned viewer gets the latter in its own environment only.
 VIEWER_ENV = {"CI": "1", "RERUN_APP_ONLY": "true"}
@@ -320,21 +308,15 @@ class RerunViewer(Sink):
 
 def status_table(statuses: dict[str, dict[str, Any]]) -> str:
     """The nodes' latest statuses as a markdown table, one row per node in arrival order
-    (the telemetry publishes in graph order, so sources come first, as in the thesis)."""
+    (the telemetry publishes in graph order, so sources come first, as in the thesis);
+    the columns are `rvdslam status`'s."""
 
-    def cell(s: dict[str, Any], key: str, fmt: str) -> str:
-        value = s.get(key)
-        if value is None or value == "":
-            return "-" if key not in ("type", "error") else ""
-        try:
-            text = fmt.format(value)
-        except (TypeError, ValueError):
-            text = str(value)
+    def md(text: str) -> str:
         return text.replace("|", "/").replace("\n", " ")[:60]
 
-    rows = ["| " + " | ".join(h for h, _, _ in TABLE) + " |", "|" + "---|" * len(TABLE)]
+    rows = ["| " + " | ".join(h for h, _, _ in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for s in statuses.values():
-        rows.append("| " + " | ".join(cell(s, k, f) for _, k, f in TABLE) + " |")
+        rows.append("| " + " | ".join(md(cell(s, k, f)) for _, k, f in COLUMNS) + " |")
     return "\n".join(rows)
 
 
