@@ -92,6 +92,15 @@ def _endpoint_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--control-listen", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--control-connect", action="append", default=[], metavar="ENDPOINT")
+    _certs_arg(
+        p,
+        "with --machine: link over mutual TLS as that machine, with the graph's "
+        "access control (DIR from `rvdslam certs`)",
+    )
+
+
+def _certs_arg(p: argparse.ArgumentParser, text: str) -> None:
+    p.add_argument("--certs", type=Path, metavar="DIR", help=text)
 
 
 def _run_args(p: argparse.ArgumentParser) -> None:
@@ -108,6 +117,8 @@ def _run_args(p: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help="control endpoint of a remote run",
     )
+    _certs_arg(p, "connect over mutual TLS with DIR/operator.pem (DIR from `rvdslam certs`)")
+    p.add_argument("--as", dest="identity", default="operator", help=argparse.SUPPRESS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -156,6 +167,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("check", help="validate a graph without running it")
     _graph_args(p)
+    p.add_argument(
+        "--show-acl",
+        action="store_true",
+        help="print the access control each machine (or --machine) applies under --certs",
+    )
+
+    from rvdslam.runtime.certs_cli import add_command as add_certs_command
+
+    add_certs_command(sub)
 
     from rvdslam.runtime.inspect_cli import add_commands as add_inspect_commands
 
@@ -244,7 +264,19 @@ def _load(args: argparse.Namespace) -> Graph:
 def cmd_check(args: argparse.Namespace) -> int:
     graph = _load(args)
     print(f"{args.graph}: ok - graph {graph.name!r}, {len(graph.nodes)} nodes, mode {graph.mode}")
+    if args.show_acl:
+        from rvdslam.runtime.security import access_control
+
+        machines = [args.machine] if args.machine else graph.machine_names()
+        acl = {m: access_control(graph, m) for m in machines}
+        print(json.dumps(acl, indent=2))
     return 0
+
+
+def cmd_certs(args: argparse.Namespace) -> int:
+    from rvdslam.runtime.certs_cli import cmd_certs as run_certs
+
+    return run_certs(args)
 
 
 def _endpoints(args: argparse.Namespace, graph: Graph) -> dict[str, Any]:
@@ -311,8 +343,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         attach_log(out)
         if not args.quiet:
             console.print(f"run folder: {out}", markup=False)
+    try:
+        security = run_security(args, graph, endpoints)
+    except ValueError as exc:
+        console.print(f"[red]error:[/] {escape(str(exc))}")
+        return EXIT_USAGE
     opts = RunOptions(
         out_dir=Path(out),
+        security=security,
+        certs=args.certs,
         run_id=run_id_for(graph, args),
         machine=args.machine,
         process=args.process,
@@ -394,6 +433,29 @@ def cmd_nodes(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_security(
+    args: argparse.Namespace, graph: Graph, endpoints: dict[str, list[str]]
+) -> dict[str, Any]:
+    """Zenoh TLS and access-control config for `--certs`; a warning for plain TCP off loopback."""
+    from rvdslam.runtime.security import CertError, plain_off_loopback, session_security
+
+    if args.certs is None:
+        exposed = plain_off_loopback(endpoints["listen"] + endpoints["control_listen"])
+        if exposed:
+            log.warning(
+                "listening on %s without TLS: anyone who reaches it can read, publish and control "
+                "(see `rvdslam certs` and run --certs)",
+                ", ".join(exposed),
+            )
+        return {}
+    if not args.machine:
+        raise ValueError("--certs needs --machine: the certificate is the machine's")
+    try:
+        return session_security(args.certs, args.machine, graph)
+    except CertError as exc:
+        raise ValueError(str(exc)) from exc
+
+
 def run_id_for(graph: Graph, args: argparse.Namespace) -> str:
     """The run id: given, or fresh on one host, or the same on every machine of a split run."""
     import hashlib
@@ -413,10 +475,12 @@ def _open_run(args: argparse.Namespace) -> tuple[Any, str] | int:
     from rvdslam.runtime.active import StateDirError
     from rvdslam.runtime.control import RunChoiceError, open_run
     from rvdslam.runtime.keys import NameRefused
+    from rvdslam.runtime.security import CertError, tls_config
 
     try:
-        return open_run(args.run, args.connect)
-    except (RunChoiceError, NameRefused, StateDirError) as exc:
+        security = tls_config(args.certs, args.identity) if args.certs else None
+        return open_run(args.run, args.connect, security)
+    except (RunChoiceError, NameRefused, StateDirError, CertError) as exc:
         console.print(f"[red]error:[/] {escape(str(exc))}")
         return exc.code if isinstance(exc, RunChoiceError) else EXIT_USAGE
 

@@ -55,6 +55,7 @@ class RunOptions:
     drain_s: float = 15.0  # after a stop, how long the graph may drain before it is aborted
     quiet: bool = False
     security: dict[str, Any] = field(default_factory=dict)  # Zenoh config: TLS, access control
+    certs: Path | None = None  # where `security` came from, for the process groups
     graph_dir: Path | None = None  # the graph file's folder (a worker's graph is a copy)
 
 
@@ -118,10 +119,12 @@ class Executor:
     # --- set-up -----------------------------------------------------------------------
     def _open_sessions(self) -> None:
         o = self.opts
+        # under TLS, the process's own loopback endpoints are TLS too: no way around it
+        proto = "tls" if o.security else "tcp"
         if not o.listen:  # for process groups, and for `rvdslam echo` and `hz` to tap the data
-            o.listen = [free_tcp_endpoint()]
+            o.listen = [free_tcp_endpoint().replace("tcp/", f"{proto}/", 1)]
         if not o.control_listen:  # always reachable by `rvdslam ctl` and `rvdslam status`
-            o.control_listen = [free_tcp_endpoint()]
+            o.control_listen = [free_tcp_endpoint().replace("tcp/", f"{proto}/", 1)]
         self.data = open_session(o.listen, o.connect, security=o.security)
         self.ctl = open_session(o.control_listen, o.control_connect, shm=False, security=o.security)
 
@@ -247,6 +250,8 @@ class Executor:
             ]
             if self.opts.machine:
                 cmd += ["--machine", self.opts.machine]
+            if self.opts.certs:
+                cmd += ["--certs", str(self.opts.certs)]
             self._children[group] = subprocess.Popen(cmd)
 
     def _wait_for_remote(self) -> bool:
@@ -295,12 +300,7 @@ class Executor:
 
     def _check_peers(self) -> bool:
         """Learn each remote node's session; refuse a machine that runs a different graph."""
-        peers = []
-        for reply in self.ctl.get(keys.run_info(self.opts.run_id), timeout=10.0):
-            if reply.ok is not None:
-                with contextlib.suppress(ValueError):
-                    peers.append(json.loads(reply.ok.payload.to_string()))
-        for peer in peers:
+        for peer in self._ask_peers():
             for node in peer.get("nodes") or []:
                 if node in self.remote:
                     self.producers[node] = str(peer.get("zid"))
@@ -320,6 +320,21 @@ class Executor:
                 self._fail(self.build_error)
                 return False
         return self._expect_producers()
+
+    def _ask_peers(self, patience_s: float = 15.0) -> list[dict[str, Any]]:
+        """Every process's `run_info`, asked again until each remote node's has answered (a
+        process group's control link to another machine may come up after its data link)."""
+        deadline = time.monotonic() + patience_s
+        while True:
+            peers = []
+            for reply in self.ctl.get(keys.run_info(self.opts.run_id), timeout=5.0):
+                if reply.ok is not None:
+                    with contextlib.suppress(ValueError):
+                        peers.append(json.loads(reply.ok.payload.to_string()))
+            heard = {n for p in peers for n in p.get("nodes") or []}
+            if set(self.remote) <= heard or time.monotonic() > deadline:
+                return peers
+            time.sleep(0.2)
 
     def _expect_producers(self) -> bool:
         """Tell each input fed from another process which session its producer is."""
