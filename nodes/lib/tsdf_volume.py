@@ -16,6 +16,7 @@ and the extrinsic is one 4x4 inverse (`bench/mapper.py` measures the ratio).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -105,6 +106,23 @@ def _image(array: np.ndarray, device: o3c.Device | None = None) -> o3d.t.geometr
     moved to `device` when that is not the CPU (camera matrices stay on the CPU)."""
     image = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(array)))
     return image if device is None else image.to(device)
+
+
+def _cropped(result: Any, attributes: list[str], width: int, height: int) -> Raycast:
+    """Open3D's ray-cast `attributes` (rendered padded to a multiple of 8) cropped to
+    `width` x `height`."""
+    crop = (slice(0, height), slice(0, width))
+
+    def image(name: str) -> np.ndarray | None:
+        return np.ascontiguousarray(result[name].numpy()[crop]) if name in attributes else None
+
+    color = image("color")
+    return Raycast(
+        depth=np.ascontiguousarray(result["depth"].numpy()[..., 0][crop]),
+        color=np.clip(color, 0.0, 1.0) if color is not None else None,
+        vertex=image("vertex"),
+        normal=image("normal"),
+    )
 
 
 class TsdfVolume:
@@ -265,10 +283,7 @@ class TsdfVolume:
         """
         if self.active_blocks == 0:
             return Raycast(depth=np.zeros((height, width), np.float32))
-        blocks = self._frustum if (self._frustum is not None and not all_blocks) else None
-        if blocks is None:
-            hashmap = self.grid.hashmap()
-            blocks = hashmap.key_tensor()[hashmap.active_buf_indices().to(o3c.int64)]
+        blocks = self._search_blocks(all_blocks)
         attributes = ["depth"]
         color = color and self.color
         attributes += ["color"] * color + ["vertex"] * vertex + ["normal"] * normal
@@ -294,13 +309,14 @@ class TsdfVolume:
                 self.weight_threshold,
                 self.trunc,
             )
-        crop = (slice(0, int(height)), slice(0, int(width)))
-        return Raycast(
-            depth=np.ascontiguousarray(result["depth"].numpy()[..., 0][crop]),
-            color=np.clip(result["color"].numpy()[crop], 0.0, 1.0) if color else None,
-            vertex=np.ascontiguousarray(result["vertex"].numpy()[crop]) if vertex else None,
-            normal=np.ascontiguousarray(result["normal"].numpy()[crop]) if normal else None,
-        )
+        return _cropped(result, attributes, int(width), int(height))
+
+    def _search_blocks(self, all_blocks: bool) -> o3c.Tensor:
+        """The blocks a ray cast searches: the last integrated frame's, or every one."""
+        if self._frustum is not None and not all_blocks:
+            return self._frustum
+        hashmap = self.grid.hashmap()
+        return hashmap.key_tensor()[hashmap.active_buf_indices().to(o3c.int64)]
 
     # --- extraction -----------------------------------------------------------------------
     def extract_mesh(self, weight_threshold: float | None = None) -> MeshArrays:
