@@ -19,6 +19,7 @@ from __future__ import annotations
 import datetime
 import ipaddress
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +87,7 @@ def init_ca(folder: Path) -> Path:
     return cert_path
 
 
-def issue(folder: Path, name: str, hosts: list[str] = ()) -> Path:
+def issue(folder: Path, name: str, hosts: Sequence[str] = ()) -> Path:
     """A key and certificate for `name` (common name), signed by the CA in `folder`."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
@@ -104,6 +105,8 @@ def issue(folder: Path, name: str, hosts: list[str] = ()) -> Path:
         raise CertError(
             f"{folder}: no CA there ({exc}); make one with: rvdslam certs init"
         ) from exc
+    if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
+        raise CertError(f"{ca_key_path}: not the EC key `rvdslam certs init` makes")
     alt: list[Any] = [x509.DNSName("localhost"), x509.DNSName(name)]
     for h in ("127.0.0.1", "::1", *hosts):
         try:
