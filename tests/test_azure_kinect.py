@@ -10,7 +10,8 @@ import pytest
 from rvdslam.nodes.drivers import backends
 from rvdslam.nodes.drivers.sensor_frames import azure_rgbd, camera_intrinsics
 from rvdslam.nodes.lib import tum
-from tests.conftest import rvdslam, write_graph
+from rvdslam.runtime import cli
+from tests.conftest import write_graph
 
 
 def captured(h: int = 720, w: int = 1280) -> o3d.geometry.RGBDImage:
@@ -51,14 +52,15 @@ def test_intrinsics_come_from_a_calibration_file_or_params(tmp_path):
 
 
 @pytest.mark.skipif("azure_kinect" not in backends.missing(), reason="libk4a is installed")
-def test_without_libk4a_nodes_and_check_say_what_to_install(tmp_path):
+def test_without_libk4a_nodes_and_check_say_what_to_install(tmp_path, capsys):
     graph = write_graph(
         tmp_path,
         "nodes:\n  cam: {type: azure_kinect, params: {fx: 600, fy: 600, cx: 640, cy: 360}}\n"
         "  rec: {type: recorder, inputs: {frames: cam/frames}}\n",
     )
-    for args in (("check", str(graph)),):  # `nodes` and `run` take the same path: test_kinect2
-        r = rvdslam(*args)
-        out = r.stdout + r.stderr
-        assert r.returncode == 2, (args, out)
+    # in this process: a real process and `run` are covered by test_kinect2 (the same path)
+    for args in (["nodes", "azure_kinect"], ["check", str(graph)]):
+        assert cli.main(args) == 2, args
+        captured = capsys.readouterr()
+        out = captured.out + captured.err
         assert "Azure Kinect Sensor SDK (libk4a1.4" in out and "Traceback" not in out

@@ -9,7 +9,8 @@ import pytest
 
 from rvdslam.nodes.drivers import backends
 from rvdslam.nodes.drivers.sensor_frames import Kinect2Params, kinect2_ir, kinect2_rgbd
-from tests.conftest import rvdslam, write_graph
+from rvdslam.runtime import cli
+from tests.conftest import REPO, rvdslam, write_graph
 
 H, W = 424, 512
 # the order of magnitude of a real device's IrCameraParams (libfreenect2 reads them from it)
@@ -57,15 +58,19 @@ def test_buffers_of_the_wrong_shape_are_named():
 
 
 @pytest.mark.skipif("kinect2" not in backends.missing(), reason="libfreenect2 is installed")
-def test_without_libfreenect2_nodes_check_and_run_say_what_to_install(tmp_path):
+def test_without_libfreenect2_nodes_check_and_run_say_what_to_install(tmp_path, capsys):
     graph = write_graph(
         tmp_path,
         "nodes:\n  cam: {type: kinect2}\n  rec: {type: recorder, inputs: {frames: cam/frames}}\n",
     )
-    for args in (("nodes", "kinect2"), ("check", "graphs/live_kinect2.yaml"), ("run", str(graph))):
-        r = rvdslam(*args, "--out", str(tmp_path / "run")) if args[0] == "run" else rvdslam(*args)
-        out = r.stdout + r.stderr
-        assert r.returncode == 2, (args, out)
+    r = rvdslam("run", str(graph), "--out", str(tmp_path / "run"))  # a real process, end to end
+    outputs = [(("run",), r.returncode, r.stdout + r.stderr)]
+    for args in (["nodes", "kinect2"], ["check", str(REPO / "graphs/live_kinect2.yaml")]):
+        code = cli.main(args)  # the same CLI in this process (a process start costs seconds)
+        captured = capsys.readouterr()
+        outputs.append((args, code, captured.out + captured.err))
+    for args, code, out in outputs:
+        assert code == 2, (args, out)
         assert "build libfreenect2 (README, section 'Kinect v2')" in out, (args, out)
         assert "pip install pylibfreenect2" in out and "Traceback" not in out
     assert not (tmp_path / "run" / "summary.json").exists()  # nothing ran

@@ -18,7 +18,8 @@ from rvdslam.nodes.drivers import realsense_synth as synth
 from rvdslam.nodes.drivers.realsense import RealSense
 from rvdslam.nodes.drivers.realsense_synth import Camera, Frame
 from rvdslam.nodes.lib.tum import RecordingError
-from tests.conftest import rvdslam, write_graph
+from rvdslam.runtime import cli
+from tests.conftest import REPO, rvdslam, write_graph
 
 W, H, FPS, N = 64, 48, 30, 12
 T0_MS = 5000.0
@@ -171,8 +172,7 @@ nodes:
 """,
         "bad.yaml",
     )
-    r = rvdslam("check", "graphs/live_realsense.yaml")
-    assert r.returncode == 0, r.stdout + r.stderr
+    assert cli.main(["check", str(REPO / "graphs/live_realsense.yaml")]) == 0
     r = rvdslam("run", str(bad), "--out", str(tmp_path / "bad"))
     assert r.returncode == 2, r.stdout + r.stderr
     assert "gone.db3: RealSense recording not found" in r.stdout + r.stderr
