@@ -1,7 +1,8 @@
 """Fingerprint of a resolved graph, so the machines of one run agree on what they run.
 
 Each machine hashes its resolved graph (every param explicit; `machines:` left out, since each
-machine names its own key files there) with the wire version, and refuses to run against a
+machine names its own key files there, and `plugins:`, the absolute folders where this machine
+found the graph's plug-ins) with the wire version, and refuses to run against a
 machine whose hash differs, naming the params that differ.
 """
 
@@ -16,7 +17,7 @@ from rvdslam.runtime.codec import WIRE_VERSION
 
 def comparable(resolved: dict[str, Any]) -> dict[str, Any]:
     """What must be identical on every machine of a run."""
-    out = {k: v for k, v in resolved.items() if k != "machines"}
+    out = {k: v for k, v in resolved.items() if k not in ("machines", "plugins")}
     out["wire_version"] = WIRE_VERSION
     return out
 

@@ -225,3 +225,17 @@ def test_set_leaves_the_callers_data_alone() -> None:
     g = validate(raw, overrides=["cam.count=7", "sink.type=tests.nodes:CountingSink"])
     assert raw == before
     assert g.nodes["cam"].params.count == 7
+
+
+def test_where_plugins_were_found_is_not_part_of_the_fingerprint(tmp_path: Path) -> None:
+    """Two machines with the graph in different folders still run the same graph."""
+    from rvdslam.runtime.fingerprint import fingerprint
+    from rvdslam.runtime.graph import load_graph
+
+    graphs = []
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "g.yaml").write_text(GOOD)
+        graphs.append(load_graph(tmp_path / folder / "g.yaml").to_dict())
+    assert graphs[0]["plugins"] != graphs[1]["plugins"]
+    assert fingerprint(graphs[0]) == fingerprint(graphs[1])
