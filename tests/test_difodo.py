@@ -14,7 +14,7 @@ import pytest
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.lib import se3, tum
 from rvdslam.nodes.lib.messages import RGBDFrame
-from rvdslam.nodes.trackers.difodo import Difodo
+from rvdslam.nodes.trackers.difodo import Difodo, DifodoParams, settings_for
 from rvdslam.nodes.trackers.difodo_kernels import pyramid_down, subsample_depth, warp_depth
 from tests.conftest import REDKITCHEN, REPO, rvdslam, write_graph
 
@@ -138,6 +138,32 @@ def test_degenerate_input_loses_tracking_without_raising(room) -> None:
     assert np.allclose(tracker.T_map_camera, np.eye(4)) and tracker.frames_seen == 0
 
 
+def test_information_is_the_evidence_behind_the_covariance(room) -> None:
+    """Motion.information is J^T W J of the finest level: symmetric, positive definite in a
+    room (all six motions observable), and the covariance is its inverse times the
+    residual variance."""
+    tracker = Difodo()
+    frames = [_render(room, START, 0), _render(room, START @ se3.exp([0.01, 0, 0, 0, 0.01, 0]), 1)]
+    tracker.process("frames", frames[0])
+    motion = tracker.estimate(frames[1])
+    info = motion.information
+    assert info.shape == (6, 6) and np.allclose(info, info.T)
+    assert np.all(np.linalg.eigvalsh(info) > 0)
+    product = motion.covariance @ info
+    np.testing.assert_allclose(product, product[0, 0] * np.eye(6), atol=1e-6 * product[0, 0])
+
+
+def test_auto_settings_go_by_image_width() -> None:
+    """'auto' takes AUTO_SETTINGS' row for the width (the study behind it is noted there);
+    explicit values win."""
+    assert settings_for(DifodoParams(), 640) == (2, 5, 4.0)
+    assert settings_for(DifodoParams(), 512) == (1, 3, 0.0)
+    explicit = DifodoParams(downsample=1, ctf_levels=4, occlusion_slope=4)
+    assert settings_for(explicit, 512) == (1, 4, 4.0)
+    with pytest.raises(ValueError, match="ctf_levels"):
+        DifodoParams(ctf_levels=9)
+
+
 def test_pyramid_kernels() -> None:
     depth = np.full((48, 64), 2000, np.uint16)
     depth[:, 40:] = 2600  # a step of 0.6 m: never averaged across
@@ -164,14 +190,14 @@ def _ate(est: np.ndarray, gt: np.ndarray) -> float:
 @pytest.mark.skipif(not DATA.is_dir(), reason="redkitchen-50 not available")
 def test_redkitchen_ate() -> None:
     frames = [e["frames"] for e in TumReader(path=str(DATA), color=False).generate()]
-    tracker, poses = _track(frames)  # defaults: 640x480, 4 levels
+    tracker, poses = _track(frames)  # auto at 640x480: downsample 2, 5 levels
     assert tracker.frames_lost == 0
     gt_t, gt = tum.read_trajectory(DATA / "groundtruth.txt")
     gt = gt[[int(np.argmin(np.abs(gt_t - f.stamp))) for f in frames]]
     est = np.array([p.T for p in poses])
-    # measured 12.3 mm (MRPT's CDifodo on the same frames: 14.3 mm)
+    # measured 13.0 mm (downsample 1 / 4 levels: 12.4 mm; MRPT's CDifodo there: 14.3 mm)
     assert _ate(est[:, :3, 3], gt[:, :3, 3]) < 0.015
-    # per-frame drift: measured 2.58 mm and 0.099 deg RMS (MRPT: 2.78 mm, 0.105 deg)
+    # per-frame drift: measured 2.58 mm and 0.098 deg RMS (MRPT at 1 / 4: 2.78 mm, 0.105 deg)
     rel = [se3.inv(se3.inv(gt[k]) @ gt[k + 1]) @ se3.inv(est[k]) @ est[k + 1] for k in range(49)]
     assert np.sqrt(np.mean([np.sum(r[:3, 3] ** 2) for r in rel])) < 0.0032
     assert np.degrees(np.sqrt(np.mean([se3.rotation_angle(r) ** 2 for r in rel]))) < 0.12
@@ -208,15 +234,29 @@ def exercise_kernels(data: str) -> None:
     print("kernels exercised")
 
 
-def test_kernels_stay_in_bounds(tmp_path) -> None:
-    """Bounds-checked compilation in its own cache, so the normal cache stays unchecked."""
+def test_kernels_stay_in_bounds_and_compile_once(tmp_path) -> None:
+    """Bounds-checked compilation in its own cache dir (the normal cache stays unchecked);
+    the first process says it compiles, a second one loads the kernels from that cache."""
     env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": str(tmp_path)}
-    code = f"from tests.test_difodo import exercise_kernels; exercise_kernels({str(DATA)!r})"
-    run = subprocess.run(
-        [sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=600
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
-    assert "kernels exercised" in run.stdout
+    logs = "import logging; logging.basicConfig(level=logging.INFO); "
+    first = f"from tests.test_difodo import exercise_kernels; exercise_kernels({str(DATA)!r})"
+    second = "from tests.test_difodo import exercise_kernels; exercise_kernels('')"
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", logs + code],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        for code in (first, second)
+    ]
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-3000:]
+        assert "kernels exercised" in run.stdout
+    assert "compiling kernels (first run only)" in runs[0].stderr
+    assert "compiling" not in runs[1].stderr
 
 
 DETERMINISM_GRAPH = """

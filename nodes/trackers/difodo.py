@@ -23,6 +23,8 @@ The per-pixel work is in numba kernels (`difodo_kernels`); the 6x6 algebra is nu
 from __future__ import annotations
 
 import math
+import time
+from typing import Annotated, Literal, NamedTuple
 
 import numpy as np
 from pydantic import Field
@@ -35,6 +37,7 @@ from rvdslam.nodes.trackers.difodo_kernels import (
     se3_exp,
     se3_log,
     subsample_depth,
+    uncached_kernels,
     warp_depth,
 )
 
@@ -42,18 +45,42 @@ NOMINAL_FPS = 30.0  # frame rate the paper's noise constants were tuned at [Hz]
 MAX_DEPTH_DIFF = 0.1  # neighbours further than this in depth are not averaged [m]
 LOST_PATIENCE = 5  # lost frames in a row after which the newest frame becomes the reference
 MIN_LEVEL_POINTS = 12  # fewer usable pixels on a coarse level: skip it (2 per unknown)
+
+
+# --- 'auto' settings per image width -------------------------------------------------------
+class _Auto(NamedTuple):
+    downsample: int
+    ctf_levels: int
+    occlusion_slope: float
+
+
+# (smallest image width, settings), widest first. Measured with bench/difodo_defaults.py
+# (ATE; rate in CPU time of the tracking thread):
+# - 640x480, redkitchen-50 (real Kinect, 50 frames): downsample 1 / 4 levels / occlusion test
+#   on (the former default) 12.4 mm at 26 Hz; downsample 2 / 5 levels 13.0 mm at 104 Hz (4x
+#   the rate for 0.6 mm); the occlusion test off costs 1.1-3.0 mm at every setting. Issue 12
+#   found downsample 2 / 5 levels better on a 700-frame room too (73 mm against 80 mm); it
+#   found the test off better there (66 mm), which these 50 frames do not confirm: kept on.
+# - 512x424, the scenario (60 deg at 2 deg/s, 450 frames, box-filtered as graphs/default.yaml):
+#   the occlusion test off 8.9 / 9.3 / 9.6 mm at 3 / 4 / 5 levels, on 66-71 mm; downsample 2
+#   doubles the error (17.5-18.2 mm off, 83-84 mm on). So full resolution, test off, 3 levels.
+AUTO_SETTINGS: tuple[tuple[int, _Auto], ...] = (
+    (600, _Auto(2, 5, 4.0)),
+    (0, _Auto(1, 3, 0.0)),
+)
 _GAUSS5 = np.outer([1.0, 4.0, 6.0, 4.0, 1.0], [1.0, 4.0, 6.0, 4.0, 1.0]).astype(np.float32) / 256
 
 
 # --- the node ---------------------------------------------------------------------------------
 class DifodoParams(TrackerParams):
-    downsample: int = Field(
-        1,
-        ge=1,
-        le=8,
-        description="take every n-th pixel before the pyramid (2: 640x480 -> 320x240) [px]",
+    downsample: Annotated[int, Field(ge=1, le=8)] | Literal["auto"] = Field(
+        "auto",
+        description="take every n-th pixel before the pyramid (2: 640x480 -> 320x240), 1-8;"
+        " auto: by image width (AUTO_SETTINGS) [px]",
     )
-    ctf_levels: int = Field(4, ge=1, le=8, description="coarse-to-fine pyramid levels solved [1]")
+    ctf_levels: Annotated[int, Field(ge=1, le=8)] | Literal["auto"] = Field(
+        "auto", description="coarse-to-fine pyramid levels solved, 1-8; auto: by image width [1]"
+    )
     max_depth: float = Field(5.0, gt=0, description="depth beyond which pixels are ignored [m]")
     previous_speed_const_weight: float = Field(
         0.05, ge=0, le=10, description="velocity filter: constant weight of the previous speed [1]"
@@ -64,11 +91,10 @@ class DifodoParams(TrackerParams):
         le=100,
         description="velocity filter: weight of the previous speed times covariance eigenvalue [1]",
     )
-    occlusion_slope: float = Field(
-        4.0,
-        ge=0,
-        le=100,
-        description="warp: occluded if this many pixel footprints behind the nearest, 0 off [1]",
+    occlusion_slope: Annotated[float, Field(ge=0, le=100)] | Literal["auto"] = Field(
+        "auto",
+        description="warp: occluded if this many pixel footprints behind the nearest, 0 off,"
+        " up to 100; auto: by image width [1]",
     )
     min_valid_points: int = Field(
         100,
@@ -80,19 +106,50 @@ class DifodoParams(TrackerParams):
     )  # real Kinect frames: < 200; a perfect plane: infinite
 
 
+class _Settings(NamedTuple):
+    """Pyramid and warp settings in force for one image width ('auto' resolved)."""
+
+    downsample: int
+    ctf_levels: int
+    occlusion_slope: float
+
+
+class _Solution(NamedTuple):
+    T: np.ndarray  # T_prev_curr
+    quality: float  # finest-level weighted RMS residual [m]
+    covariance: np.ndarray  # 6x6, per frame: residual variance x (J^T W J)^-1
+    information: np.ndarray  # 6x6 J^T W J of the finest level (W: the noise model's weights)
+
+
+class _Pending(NamedTuple):
+    """What `estimate` hands `after_pose` to commit if the base accepts the frame."""
+
+    pyramid: tuple[list[np.ndarray], list[np.ndarray]]  # this frame's depth and intrinsics
+    xi_next: np.ndarray  # the next frame's predicted twist, if this one is accepted
+
+
+def settings_for(p: DifodoParams, width: int) -> _Settings:
+    """The params with every 'auto' replaced by the AUTO_SETTINGS row for this image width."""
+    auto = next(row for min_width, row in AUTO_SETTINGS if width >= min_width)
+    return _Settings(
+        auto.downsample if p.downsample == "auto" else p.downsample,
+        auto.ctf_levels if p.ctf_levels == "auto" else p.ctf_levels,
+        auto.occlusion_slope if p.occlusion_slope == "auto" else p.occlusion_slope,
+    )
+
+
 class Difodo(Tracker):
     """DIFODO dense depth odometry (Jaimez 2015): range flow, coarse to fine, numba kernels."""
 
     Params = DifodoParams
+    kernels_ready = False  # per process: the numba kernels are compiled or loaded
 
     def setup(self) -> None:
         super().setup()
         self._old: list[np.ndarray] | None = None  # last tracked frame's pyramid, finest first
         self._old_k: list[np.ndarray] = []
-        self._new: tuple[list[np.ndarray], list[np.ndarray]] | None = None  # this frame's
         self._lost_run = 0  # consecutive lost frames
         self._xi_pred = np.zeros(6)  # previous per-frame twist, in the current camera frame
-        self._xi_new = np.zeros(6)  # this frame's prediction for the next, if accepted
         self.last_valid_points = 0  # pixels in the last solved level's system
         self._quality_sum, self._quality_n = 0.0, 0
 
@@ -100,37 +157,71 @@ class Difodo(Tracker):
     def pyramid(self, frame: RGBDFrame) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Depth per level (finest first) and (fx, fy, cx, cy) per level."""
         p = self.params
-        step = p.downsample
+        s = settings_for(p, frame.width)
         depth = np.ascontiguousarray(frame.depth)
-        level = subsample_depth(depth, 1.0 / frame.depth_scale, step, p.max_depth)
-        k = np.array([frame.fx, frame.fy, frame.cx, frame.cy], dtype=np.float64) / step
+        if not Difodo.kernels_ready:
+            self._load_kernels(depth)
+        level = subsample_depth(depth, 1.0 / frame.depth_scale, s.downsample, p.max_depth)
+        k = np.array([frame.fx, frame.fy, frame.cx, frame.cy], dtype=np.float64) / s.downsample
         levels, ks = [level], [k]
-        for _ in range(1, p.ctf_levels):
+        for _ in range(1, s.ctf_levels):
             level = pyramid_down(level, _GAUSS5, MAX_DEPTH_DIFF)
             k = k / 2.0
             levels.append(level)
             ks.append(k)
         return levels, ks
 
+    def _load_kernels(self, depth: np.ndarray) -> None:
+        """Compile the kernels (or load them from numba's disk cache) on a tiny image of the
+        frame's depth type, saying so when it compiles: about 20 s on the first run only."""
+        missing = uncached_kernels()
+        if missing:
+            self.ctx.log.info("%s: compiling kernels (first run only)", self.ctx.name)
+        t0 = time.perf_counter()
+        tiny = np.zeros((12, 16), depth.dtype)
+        tiny.flags.writeable = depth.flags.writeable  # read-only arrays compile apart
+        Difodo.kernels_ready = True
+        warm = Difodo(ctf_levels=2, downsample=1, occlusion_slope=1.0)
+        levels, ks = warm.pyramid(RGBDFrame(depth=tiny, fx=10.0, fy=10.0, cx=8.0, cy=6.0))
+        warm._solve(levels, ks, levels, ks, np.zeros(6), _Settings(1, 2, 1.0))
+        se3_log(se3_exp(np.zeros(6)))
+        if missing:
+            self.ctx.log.info(
+                "%s: kernels compiled in %.1f s, cached for the next runs",
+                self.ctx.name,
+                time.perf_counter() - t0,
+            )
+
     def estimate(self, frame: RGBDFrame) -> Motion:
-        """Motion since the last tracked frame; quality = weighted RMS range-flow residual [m]."""
+        """Motion since the last tracked frame; quality = weighted RMS range-flow residual [m].
+
+        `information` is J^T W J of the finest level (order x y z rx ry rz, per frame), the
+        evidence each motion direction had; `pending` the frame's pyramid and prediction.
+        """
         new, new_k = self.pyramid(frame)
-        self._new, self._xi_new = (new, new_k), np.zeros(6)
+        pending = _Pending((new, new_k), np.zeros(6))
         old, old_k = self._old, self._old_k
         if np.count_nonzero(new[0]) < self.params.min_valid_points:
-            return Motion(None)  # too little depth to track
+            return Motion(None, pending=pending)  # too little depth to track
         if old is None or old[0].shape != new[0].shape:
-            return Motion(np.eye(4), quality=0.0, covariance=np.zeros((6, 6)))
-        result = self._solve(old, old_k, new, new_k)
-        if result is None:
-            return Motion(None)
-        T, quality, cov = result
-        self._quality_sum += quality
+            return Motion(np.eye(4), quality=0.0, covariance=np.zeros((6, 6)), pending=pending)
+        found = self._solve(
+            old, old_k, new, new_k, self._xi_pred, settings_for(self.params, frame.width)
+        )
+        if found is None:
+            return Motion(None, pending=pending)
+        self._quality_sum += found.quality
         self._quality_n += 1
-        xi = se3_log(T)
-        R = T[:3, :3]
-        self._xi_new = np.concatenate([R.T @ xi[:3], R.T @ xi[3:]])
-        return Motion(T, quality=quality, covariance=cov)
+        xi = se3_log(found.T)
+        R = found.T[:3, :3]
+        pending = pending._replace(xi_next=np.concatenate([R.T @ xi[:3], R.T @ xi[3:]]))
+        return Motion(
+            found.T,
+            quality=found.quality,
+            covariance=found.covariance,
+            pending=pending,
+            information=found.information,
+        )
 
     def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Commit this frame as the reference if the base accepted its motion.
@@ -140,14 +231,14 @@ class Difodo(Tracker):
         restarts from the newest frame, so a scene that changed during the loss is picked
         up again (the motion during the loss is not recovered).
         """
+        pending: _Pending = motion.pending
         self._lost_run = 0 if ok else self._lost_run + 1
         if ok or self._old is None or self._lost_run >= LOST_PATIENCE:
-            if self._new is not None and np.count_nonzero(self._new[0][0]):
-                self._old, self._old_k = self._new
-            self._xi_pred = self._xi_new if ok else np.zeros(6)
+            if np.count_nonzero(pending.pyramid[0][0]):
+                self._old, self._old_k = pending.pyramid
+            self._xi_pred = pending.xi_next if ok else np.zeros(6)
         else:
             self._xi_pred = np.zeros(6)
-        self._new = None
 
     def motion_between(
         self, old: RGBDFrame, new: RGBDFrame, xi_pred: np.ndarray | None = None
@@ -156,16 +247,18 @@ class Difodo(Tracker):
         tracker's own state alone: for aligning a frame against a synthesised view."""
         old_levels, old_k = self.pyramid(old)
         new_levels, new_k = self.pyramid(new)
-        saved = self._xi_pred
-        self._xi_pred = np.zeros(6) if xi_pred is None else np.asarray(xi_pred, dtype=float)
-        try:
-            solved = self._solve(old_levels, old_k, new_levels, new_k)
-        finally:
-            self._xi_pred = saved
-        if solved is None:
+        prior = np.zeros(6) if xi_pred is None else np.asarray(xi_pred, dtype=float)
+        found = self._solve(
+            old_levels, old_k, new_levels, new_k, prior, settings_for(self.params, new.width)
+        )
+        if found is None:
             return Motion(None, quality=float("nan"))
-        T, quality, covariance = solved
-        return Motion(T, quality=quality, covariance=covariance)
+        return Motion(
+            found.T,
+            quality=found.quality,
+            covariance=found.covariance,
+            information=found.information,
+        )
 
     def _solve(
         self,
@@ -173,21 +266,23 @@ class Difodo(Tracker):
         old_k: list[np.ndarray],
         new: list[np.ndarray],
         new_k: list[np.ndarray],
-    ) -> tuple[np.ndarray, float, np.ndarray] | None:
-        """Coarse to fine: T_prev_curr, finest-level residual [m], 6x6 per-frame covariance."""
+        xi_pred: np.ndarray,
+        s: _Settings,
+    ) -> _Solution | None:
+        """Coarse to fine from the predicted twist `xi_pred`; None if the finest level fails."""
         p = self.params
         fps = NOMINAL_FPS
         acc = np.eye(4)
         xi_acc = np.zeros(6)
-        quality, cov = float("nan"), np.zeros((6, 6))
-        for level in range(p.ctf_levels):
-            i = p.ctf_levels - 1 - level  # pyramid index, coarsest first
+        quality, cov, ata = float("nan"), np.zeros((6, 6)), np.zeros((6, 6))
+        for level in range(s.ctf_levels):
+            i = s.ctf_levels - 1 - level  # pyramid index, coarsest first
             warped = (
                 new[i]
                 if level == 0
-                else warp_depth(new[i], acc, new_k[i], old_k[i], p.occlusion_slope)
+                else warp_depth(new[i], acc, new_k[i], old_k[i], s.occlusion_slope)
             )
-            xi_res = self._xi_pred - xi_acc
+            xi_res = xi_pred - xi_acc
             ata, atb, btb, wsum, n = normal_equations(old[i], warped, old_k[i], xi_res, fps)
             self.last_valid_points = n
             finest = i == 0
@@ -215,7 +310,7 @@ class Difodo(Tracker):
             xi_f = basis @ ((kb + c * kb_old) / (1.0 + c))
             acc = se3_exp(xi_f) @ acc
             xi_acc = se3_log(acc)
-        return acc, quality, cov
+        return _Solution(acc, quality, cov, ata)
 
     def summary(self) -> dict[str, float]:
         out = super().summary()

@@ -13,6 +13,7 @@ float32 it is stored as, and every level smaller than 3x3 pixels yields an empty
 from __future__ import annotations
 
 import math
+import pickle
 
 import numba
 import numpy as np
@@ -395,3 +396,26 @@ def se3_log(T):  # pragma: no cover - compiled
     out[:3] = (np.eye(3) - 0.5 * W + k * (W @ W)) @ T[:3, 3].copy()
     out[3:] = w
     return out
+
+
+# --- the disk cache ------------------------------------------------------------------------------
+ENTRY_KERNELS = (subsample_depth, pyramid_down, warp_depth, normal_equations, se3_exp, se3_log)
+
+
+def uncached_kernels() -> list[str]:
+    """The entry kernels without a fresh on-disk cache: those the first call will compile.
+
+    Reads numba's cache index (missing, or stale after an edit of this file: empty); numba
+    has no public call for this, so a numba without these internals reports none.
+    """
+    missing = []
+    for kernel in ENTRY_KERNELS:
+        try:
+            fresh = kernel._cache._cache_file._load_index()
+        except AttributeError:
+            continue
+        except (OSError, EOFError, ValueError, pickle.UnpicklingError):
+            fresh = {}  # unreadable: numba recompiles and rewrites it
+        if not fresh:
+            missing.append(kernel.__name__)
+    return missing
