@@ -1,6 +1,6 @@
 """DIFODO's settings per resolution: downsample x pyramid levels x occlusion test, on TUM folders.
 
-The study behind `difodo`'s 'auto' defaults (nodes/trackers/difodo.py, AUTO_SETTINGS): per
+The study behind `difodo`'s defaults (nodes/trackers/difodo.py: AUTO_SETTINGS, occlusion_slope): per
 folder and per setting, the frames go through the node's `process` (what the runtime calls);
 printed are the ATE (RMSE after SE(3) alignment), the frame-to-frame RPE, the frames lost and
 the rate (CPU time of this thread, so other processes' load counts less). Settings take turns
@@ -28,7 +28,7 @@ from rvdslam.nodes.lib import metrics
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.difodo import Difodo
 
-GRID = {"downsample": (1, 2), "ctf_levels": (3, 4, 5), "occlusion_slope": (4.0, 0.0)}
+GRID = {"downsample": (1, 2), "ctf_levels": (3, 4, 5), "occlusion_slope": (0.0, 4.0, 8.0)}
 
 
 def load(folder: Path, frames: int, box: bool) -> list[RGBDFrame]:
@@ -45,10 +45,10 @@ def load(folder: Path, frames: int, box: bool) -> list[RGBDFrame]:
     return out
 
 
-def study(frames: list[RGBDFrame]) -> list[dict[str, float]]:
-    """One row per grid point: settings, ATE, RPE, lost frames, CPU rate."""
+def study(frames: list[RGBDFrame], grid: dict[str, tuple]) -> list[dict[str, float]]:
+    """One row per grid point: settings, ATE, RPE, end drift, lost frames, CPU rate."""
     settings = [
-        dict(zip(GRID, values, strict=True)) for values in itertools.product(*GRID.values())
+        dict(zip(grid, values, strict=True)) for values in itertools.product(*grid.values())
     ]
     trackers = [Difodo(**s) for s in settings]
     poses: list[list[np.ndarray]] = [[] for _ in settings]
@@ -68,11 +68,14 @@ def study(frames: list[RGBDFrame]) -> list[dict[str, float]]:
         err = [np.linalg.inv(r) @ np.linalg.inv(est_a[i]) @ est_a[i + 1] for i, r in enumerate(rel)]
         rpe = float(np.sqrt(np.mean([np.sum(e[:3, 3] ** 2) for e in err])))
         ate = metrics.ate(gt, est_a).trans_m.rmse
+        end = np.linalg.inv(np.linalg.inv(gt[0]) @ gt[-1]) @ np.linalg.inv(est_a[0]) @ est_a[-1]
+        drift = np.degrees(np.arccos(np.clip((np.trace(end[:3, :3]) - 1) / 2, -1, 1)))
         rows.append(
             {
                 **s,
                 "ate_mm": ate * 1e3,
                 "rpe_mm": rpe * 1e3,
+                "drift_deg": drift,
                 "lost": tracker.frames_lost,
                 "cpu_hz": len(frames) / seconds,
             }
@@ -85,6 +88,8 @@ def main() -> int:
     ap.add_argument("--data", type=Path, action="append", default=[], help="a TUM folder")
     ap.add_argument("--boxed", type=Path, action="append", default=[], help="... box-filtered")
     ap.add_argument("--frames", type=int, default=0, help="frames per folder (0: all)")
+    for name, values in GRID.items():
+        ap.add_argument(f"--{name}", type=float, nargs="+", default=values, help="grid values")
     args = ap.parse_args()
     if not args.data and not args.boxed:
         ap.error("give at least one --data or --boxed folder")
@@ -92,11 +97,16 @@ def main() -> int:
         frames = load(folder, args.frames, box)
         f0 = frames[0]
         print(f"# {folder.name}: {len(frames)} frames at {f0.width}x{f0.height}", flush=True)
-        print("downsample levels occlusion  ATE[mm] RPE[mm] lost  CPU[Hz]")
-        for r in study(frames):
+        print("downsample levels occlusion  ATE[mm] RPE[mm] drift[deg] lost  CPU[Hz]")
+        grid = {name: tuple(getattr(args, name)) for name in GRID}
+        grid = {
+            k: tuple(int(x) for x in v) if k != "occlusion_slope" else v for k, v in grid.items()
+        }
+        for r in study(frames, grid):
             print(
                 f"{r['downsample']:10d} {r['ctf_levels']:6d} {r['occlusion_slope']:9.1f}"
-                f" {r['ate_mm']:8.2f} {r['rpe_mm']:7.2f} {r['lost']:4d} {r['cpu_hz']:8.1f}",
+                f" {r['ate_mm']:8.2f} {r['rpe_mm']:7.2f} {r['drift_deg']:10.2f} {r['lost']:4d}"
+                f" {r['cpu_hz']:8.1f}",
                 flush=True,
             )
     return 0

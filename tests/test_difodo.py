@@ -156,10 +156,9 @@ def test_information_is_the_evidence_behind_the_covariance(room) -> None:
 def test_auto_settings_go_by_image_width() -> None:
     """'auto' takes AUTO_SETTINGS' row for the width (the study behind it is noted there);
     explicit values win."""
-    assert settings_for(DifodoParams(), 640) == (2, 5, 4.0)
-    assert settings_for(DifodoParams(), 512) == (1, 3, 0.0)
-    explicit = DifodoParams(downsample=1, ctf_levels=4, occlusion_slope=4)
-    assert settings_for(explicit, 512) == (1, 4, 4.0)
+    assert settings_for(DifodoParams(), 640) == (2, 5)
+    assert settings_for(DifodoParams(), 512) == (1, 3)
+    assert settings_for(DifodoParams(downsample=1, ctf_levels=4), 640) == (1, 4)
     with pytest.raises(ValueError, match="ctf_levels"):
         DifodoParams(ctf_levels=9)
 
@@ -277,7 +276,4 @@ def test_same_frames_same_trajectory(tmp_path, redkitchen) -> None:
         assert done.returncode == 0, done.stderr[-2000:]
         texts.append((tmp_path / run / "trajectory.txt").read_text())
     assert texts[0] == texts[1] and len(texts[0].splitlines()) >= 15
-    # and in one process, bit for bit
-    frames = [e["frames"] for e in TumReader(path=str(redkitchen), color=False, stop=15).generate()]
-    first, second = (np.array([p.T for p in _track(frames)[1]]) for _ in range(2))
-    assert np.array_equal(first, second)
+    # (in one process, bit for bit: tests/test_trackers.py, every tracker)

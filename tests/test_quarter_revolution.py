@@ -22,7 +22,8 @@ nodes:
   eval: {type: evaluator, inputs: {poses: tracker/poses}}
 """
 
-# tracker: (ATE [m], RPE per frame [m], end drift [deg]) limits; measured 79/1.3/4.5,
+# tracker: (ATE [m], RPE per frame [m], end drift [deg]) limits; measured 79/1.3/4.5 (difodo
+# 29/1.2/3.9 since its occlusion slope 8 and 3 levels at 512x424),
 # 12.4/10.5/1.57, 5.7/2.1/1.06 and 3.3/1.9/0.41 (mm, mm, deg)
 LIMITS = {
     "difodo": (0.12, 0.002, 7.0),

@@ -51,22 +51,20 @@ MIN_LEVEL_POINTS = 12  # fewer usable pixels on a coarse level: skip it (2 per u
 class _Auto(NamedTuple):
     downsample: int
     ctf_levels: int
-    occlusion_slope: float
 
 
 # (smallest image width, settings), widest first. Measured with bench/difodo_defaults.py
-# (ATE; rate in CPU time of the tracking thread):
-# - 640x480, redkitchen-50 (real Kinect, 50 frames): downsample 1 / 4 levels / occlusion test
-#   on (the former default) 12.4 mm at 26 Hz; downsample 2 / 5 levels 13.0 mm at 104 Hz (4x
-#   the rate for 0.6 mm); the occlusion test off costs 1.1-3.0 mm at every setting. Issue 12
-#   found downsample 2 / 5 levels better on a 700-frame room too (73 mm against 80 mm); it
-#   found the test off better there (66 mm), which these 50 frames do not confirm: kept on.
-# - 512x424, the scenario (60 deg at 2 deg/s, 450 frames, box-filtered as graphs/default.yaml):
-#   the occlusion test off 8.9 / 9.3 / 9.6 mm at 3 / 4 / 5 levels, on 66-71 mm; downsample 2
-#   doubles the error (17.5-18.2 mm off, 83-84 mm on). So full resolution, test off, 3 levels.
+# (ATE; rate in CPU time of the tracking thread; occlusion test at 8):
+# - 640x480, redkitchen-50 (real Kinect, 50 frames): downsample 1 / 5 levels 12.2 mm at 22 Hz,
+#   downsample 2 / 5 levels 12.7 mm at 80 Hz (4x the rate for 0.5 mm; 3 / 4 / 5 levels
+#   alike). Issue 12 found downsample 2 / 5 levels better on a 700-frame room too (73 mm
+#   against 80 mm for 1 / 4).
+# - 512x424, the scenario (box-filtered as graphs/default.yaml): downsample 2 doubles the
+#   error (60 deg arc: 17.5-18.2 mm against 8.9-9.6 mm with the test off); 3 levels are as
+#   good as 4 or 5 and cheapest.
 AUTO_SETTINGS: tuple[tuple[int, _Auto], ...] = (
-    (600, _Auto(2, 5, 4.0)),
-    (0, _Auto(1, 3, 0.0)),
+    (600, _Auto(2, 5)),
+    (0, _Auto(1, 3)),
 )
 _GAUSS5 = np.outer([1.0, 4.0, 6.0, 4.0, 1.0], [1.0, 4.0, 6.0, 4.0, 1.0]).astype(np.float32) / 256
 
@@ -91,11 +89,18 @@ class DifodoParams(TrackerParams):
         le=100,
         description="velocity filter: weight of the previous speed times covariance eigenvalue [1]",
     )
-    occlusion_slope: Annotated[float, Field(ge=0, le=100)] | Literal["auto"] = Field(
-        "auto",
-        description="warp: occluded if this many pixel footprints behind the nearest, 0 off,"
-        " up to 100; auto: by image width [1]",
+    occlusion_slope: float = Field(
+        8.0,
+        ge=0,
+        le=100,
+        description="warp: occluded if this many pixel footprints behind the nearest, 0 off [1]",
     )
+    # Measured with bench/difodo_defaults.py and the quarter revolution of
+    # tests/test_quarter_revolution.py (90 deg, 675 frames, 3 levels): slope 0 / 4 / 8 / 16 gave
+    # ATE 34 / 79 (4 levels) / 29 / 33 mm and end drift 9.1 / 4.5 / 3.9 / 5.8 deg; on a 60 deg
+    # arc 1 and 2 were worst (184 and 123 mm). On redkitchen-50 (downsample 2, 5 levels) slope
+    # 4 / 8 / 16 / 0: 13.0 / 12.7 / 12.8 / 14.1 mm. Issue 12 found 0 better than 4 on a
+    # 700-frame room (66 against 80 mm); 8 is not measured there.
     min_valid_points: int = Field(
         100,
         ge=7,
@@ -107,11 +112,10 @@ class DifodoParams(TrackerParams):
 
 
 class _Settings(NamedTuple):
-    """Pyramid and warp settings in force for one image width ('auto' resolved)."""
+    """Pyramid settings in force for one image width ('auto' resolved)."""
 
     downsample: int
     ctf_levels: int
-    occlusion_slope: float
 
 
 class _Solution(NamedTuple):
@@ -134,7 +138,6 @@ def settings_for(p: DifodoParams, width: int) -> _Settings:
     return _Settings(
         auto.downsample if p.downsample == "auto" else p.downsample,
         auto.ctf_levels if p.ctf_levels == "auto" else p.ctf_levels,
-        auto.occlusion_slope if p.occlusion_slope == "auto" else p.occlusion_slope,
     )
 
 
@@ -183,7 +186,7 @@ class Difodo(Tracker):
         Difodo.kernels_ready = True
         warm = Difodo(ctf_levels=2, downsample=1, occlusion_slope=1.0)
         levels, ks = warm.pyramid(RGBDFrame(depth=tiny, fx=10.0, fy=10.0, cx=8.0, cy=6.0))
-        warm._solve(levels, ks, levels, ks, np.zeros(6), _Settings(1, 2, 1.0))
+        warm._solve(levels, ks, levels, ks, np.zeros(6), _Settings(1, 2))
         se3_log(se3_exp(np.zeros(6)))
         if missing:
             self.ctx.log.info(
@@ -280,7 +283,7 @@ class Difodo(Tracker):
             warped = (
                 new[i]
                 if level == 0
-                else warp_depth(new[i], acc, new_k[i], old_k[i], s.occlusion_slope)
+                else warp_depth(new[i], acc, new_k[i], old_k[i], p.occlusion_slope)
             )
             xi_res = xi_pred - xi_acc
             ata, atb, btb, wsum, n = normal_equations(old[i], warped, old_k[i], xi_res, fps)

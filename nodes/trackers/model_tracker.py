@@ -170,7 +170,7 @@ class ModelTracker(Tracker):
             Difodo(
                 ctf_levels=p.difodo_levels,
                 downsample=p.difodo_downsample,
-                occlusion_slope=4.0,  # as measured here; difodo's 'auto' would go by crop width
+                occlusion_slope=4.0,  # what model_tracker's figures were measured with
                 max_depth=p.depth_max,
                 max_jump_m=p.max_jump_m,
                 max_jump_deg=p.max_jump_deg,
