@@ -137,11 +137,7 @@ class RealSense(Source):
         self.queue: queue.Queue = queue.Queue(maxsize=8)
         self.gate, self.stopping = threading.Event(), False
         self.blocking = bool(self.params.path) and not self._realtime()
-        self.sensors = []
-        for sensor, _ in chosen.values():
-            if not any(sensor is s for s in self.sensors):
-                sensor.open([pr for s, pr in chosen.values() if s is sensor])
-                self.sensors.append(sensor)
+        self.sensors = open_sensors(chosen)
         for sensor in self.sensors:
             sensor.start(self._on_frame)
         self.gate.set()
@@ -324,6 +320,16 @@ class RealSense(Source):
             "reconnects": self.reconnects,
             "rate_hz": self.rate_hz,
         }
+
+
+def open_sensors(streams: dict[str, tuple[Any, Any]]) -> list[Any]:
+    """Open each sensor once with all its chosen profiles; the sensors, in order."""
+    sensors: list[Any] = []
+    for sensor, _ in streams.values():
+        if not any(sensor is s for s in sensors):
+            sensor.open([pr for s, pr in streams.values() if s is sensor])
+            sensors.append(sensor)
+    return sensors
 
 
 def _rgb(frame: Any) -> np.ndarray:

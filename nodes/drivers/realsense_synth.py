@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from rvdslam.nodes.drivers import backends
+from rvdslam.nodes.drivers.realsense import open_sensors
 
 rs = backends.require("realsense")
 
@@ -65,33 +66,14 @@ def write_recording(
     playback reproduces the rate; unpaced recordings only play well as fast as possible.
     `compress` is the recorder's own frame compression (on by default, as in the SDK).
     """
-    dev = rs.software_device()
-    dev.register_info(rs.camera_info.name, "rvdslam software camera")
-    dev.register_info(rs.camera_info.serial_number, serial)
-    stereo = dev.add_sensor("Stereo Module")
-    dp = _stream(stereo, rs.stream.depth, 0, 0, rs.format.z16, 2, size, fps, depth_cam)
-    ip = (
-        _stream(stereo, rs.stream.infrared, 1, 1, rs.format.y8, 1, size, fps, depth_cam)
-        if ir
-        else None
-    )
-    stereo.add_read_only_option(rs.option.depth_units, depth_units)
-    sensors, opened = [stereo], [[dp, *([ip] if ir else [])]]
-    cp = None
-    if color_cam is not None:
-        rgb = dev.add_sensor("RGB Camera")
-        cp = _stream(rgb, rs.stream.color, 0, 2, rs.format.rgb8, 3, size, fps, color_cam)
-        ext = rs.extrinsics()
-        ext.rotation, ext.translation = [1, 0, 0, 0, 1, 0, 0, 0, 1], [0.0, 0.0, 0.0]
-        dp.register_extrinsics_to(cp, ext)
-        sensors.append(rgb)
-        opened.append([cp])
+    dev, streams = _software_camera(depth_cam, color_cam, size, fps, ir, depth_units, serial)
     recorder = rs.recorder(str(path), dev, compress)
-    for s, profiles in zip(sensors, opened, strict=True):
-        s.open(profiles)
-        s.start(lambda f: None)
+    sensors = open_sensors(streams)
+    for sensor in sensors:
+        sensor.start(lambda f: None)
 
-    def send(sensor, profile, image, bpp, n, t):
+    def send(kind, image, bpp, n, t):
+        sensor, profile = streams[kind]
         f = rs.software_video_frame()
         f.pixels, f.stride, f.bpp = np.ascontiguousarray(image), size[0] * bpp, bpp
         f.timestamp, f.domain = t, rs.timestamp_domain.hardware_clock
@@ -99,16 +81,39 @@ def write_recording(
         sensor.on_video_frame(f)
 
     for n, fr in enumerate(frames):
-        send(stereo, dp, fr.depth, 2, n, fr.stamp_ms)
-        if ir:
-            send(stereo, ip, fr.ir, 1, n, fr.stamp_ms)
-        if cp is not None:
-            send(sensors[1], cp, fr.color, 3, n, fr.stamp_ms)
+        send("depth", fr.depth, 2, n, fr.stamp_ms)
+        if "ir" in streams:
+            send("ir", fr.ir, 1, n, fr.stamp_ms)
+        if "color" in streams:
+            send("color", fr.color, 3, n, fr.stamp_ms)
         if paced:
             time.sleep(1.0 / fps)
-    for s in sensors:
-        s.stop()
-        s.close()
+    for sensor in sensors:
+        sensor.stop()
+        sensor.close()
     recorder.pause()
     del recorder  # the file is complete once the recorder is released
     return Path(path)
+
+
+def _software_camera(depth_cam, color_cam, size, fps, ir, depth_units, serial):
+    """A software device with a depth (+IR) and an optional colour sensor: the device and
+    stream kind -> (sensor, profile)."""
+    dev = rs.software_device()
+    dev.register_info(rs.camera_info.name, "rvdslam software camera")
+    dev.register_info(rs.camera_info.serial_number, serial)
+    stereo = dev.add_sensor("Stereo Module")
+    dp = _stream(stereo, rs.stream.depth, 0, 0, rs.format.z16, 2, size, fps, depth_cam)
+    stereo.add_read_only_option(rs.option.depth_units, depth_units)
+    streams = {"depth": (stereo, dp)}
+    if ir:
+        ip = _stream(stereo, rs.stream.infrared, 1, 1, rs.format.y8, 1, size, fps, depth_cam)
+        streams["ir"] = (stereo, ip)
+    if color_cam is not None:
+        rgb = dev.add_sensor("RGB Camera")
+        cp = _stream(rgb, rs.stream.color, 0, 2, rs.format.rgb8, 3, size, fps, color_cam)
+        ext = rs.extrinsics()
+        ext.rotation, ext.translation = [1, 0, 0, 0, 1, 0, 0, 0, 1], [0.0, 0.0, 0.0]
+        dp.register_extrinsics_to(cp, ext)
+        streams["color"] = (rgb, cp)
+    return dev, streams
