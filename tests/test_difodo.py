@@ -14,7 +14,13 @@ import pytest
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.lib import se3, tum
 from rvdslam.nodes.lib.messages import RGBDFrame
-from rvdslam.nodes.trackers.difodo import Difodo, DifodoParams, settings_for
+from rvdslam.nodes.trackers.difodo import (
+    Difodo,
+    DifodoParams,
+    _right_increment,
+    _Solution,
+    settings_for,
+)
 from rvdslam.nodes.trackers.difodo_kernels import pyramid_down, subsample_depth, warp_depth
 from tests.conftest import REDKITCHEN, REPO, rvdslam, write_graph
 
@@ -151,6 +157,19 @@ def test_information_is_the_evidence_behind_the_covariance(room) -> None:
     assert np.all(np.linalg.eigvalsh(info) > 0)
     product = motion.covariance @ info
     np.testing.assert_allclose(product, product[0, 0] * np.eye(6), atol=1e-6 * product[0, 0])
+
+
+def test_information_is_of_the_right_increment() -> None:
+    """Motion's convention is delta in T @ exp(delta); the solve's increment is exp(d) @ T.
+    The quadratic forms must agree for every small delta."""
+    T = se3.exp(np.array([0.03, -0.02, 0.05, 0.1, -0.2, 0.15]))
+    left_info = np.diag([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    right = _right_increment(_Solution(T, 0.0, np.linalg.inv(left_info), left_info))
+    rng = np.random.default_rng(3)
+    for delta in rng.normal(scale=1e-6, size=(5, 6)):
+        d_left = se3.log(T @ se3.exp(delta) @ se3.inv(T))  # exp(d_left) @ T = T @ exp(delta)
+        assert np.isclose(delta @ right.information @ delta, d_left @ left_info @ d_left)
+    np.testing.assert_allclose(right.covariance @ right.information, np.eye(6), atol=1e-9)
 
 
 def test_auto_settings_go_by_image_width() -> None:

@@ -123,6 +123,20 @@ class _Solution(NamedTuple):
     quality: float  # finest-level weighted RMS residual [m]
     covariance: np.ndarray  # 6x6, per frame: residual variance x (J^T W J)^-1
     information: np.ndarray  # 6x6 J^T W J of the finest level (W: the noise model's weights)
+    # both of delta in T @ exp(delta) once `_right_increment` has converted them
+
+
+def _right_increment(left: _Solution) -> _Solution:
+    """Covariance and information of the solve's increment exp(d) @ T re-expressed for
+    T @ exp(d), the Motion convention (delta in the current camera frame): d_left = Ad(T) d."""
+    R, t = left.T[:3, :3], left.T[:3, 3]
+    ad = np.zeros((6, 6))
+    ad[:3, :3] = ad[3:, 3:] = R
+    ad[:3, 3:] = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]]) @ R
+    ad_inv = np.linalg.inv(ad)
+    return left._replace(
+        covariance=ad_inv @ left.covariance @ ad_inv.T, information=ad.T @ left.information @ ad
+    )
 
 
 class _Pending(NamedTuple):
@@ -313,7 +327,7 @@ class Difodo(Tracker):
             xi_f = basis @ ((kb + c * kb_old) / (1.0 + c))
             acc = se3_exp(xi_f) @ acc
             xi_acc = se3_log(acc)
-        return _Solution(acc, quality, cov, ata)
+        return _right_increment(_Solution(acc, quality, cov, ata))
 
     def summary(self) -> dict[str, float]:
         out = super().summary()
