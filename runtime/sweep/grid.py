@@ -96,6 +96,8 @@ class Sweep:
         self._points: list[Point] | None = None
         self.check()
 
+    show_point = False  # the table's rows are named by their axes' values
+
     def check(self) -> None:
         _check_grid(self.source, self.grid)
 

@@ -109,16 +109,18 @@ def cell(v: Any, factor: float = 1.0) -> str:
 
 def markdown(sweep: Sweep, rows: list[dict[str, Any]], chosen: list[tuple[str, str | None]]) -> str:
     units = [shown(c or m) for m, c in chosen]
-    head = [*sweep.axes, "status", *(shown(m)[0] for m, _ in chosen)]
+    first = ["point"] if sweep.show_point else []  # a search's rows: trial-NNNN, defaults
+    heads = [shown(m)[0] for m, _ in chosen]
+    head = [*first, *sweep.axes, "status", *heads]
     fixed = f" with {', '.join(f'`{o}`' for o in sweep.overrides)}" if sweep.overrides else ""
     lines = [
         f"Sweep `{sweep.name}` of `{sweep.graph}`{fixed}: {len(rows)} points.",
         "",
         "| " + " | ".join(head) + " |",
-        "|" + "|".join("---" if h in sweep.axes or h == "status" else "---:" for h in head) + "|",
+        "|" + "---|" * (len(head) - len(heads)) + "---:|" * len(heads),
     ]
     for r in rows:
-        cells = [label(r[k]) for k in sweep.axes] + [str(r["status"])]
+        cells = [r["point"]] * len(first) + [label(r[k]) for k in sweep.axes] + [str(r["status"])]
         cells += [
             cell(r.get(c) if c else None, f) for (_, c), (_, f) in zip(chosen, units, strict=True)
         ]

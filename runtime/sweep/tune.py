@@ -82,6 +82,8 @@ class Tune(Sweep):
         )
         self.study = None
 
+    show_point = True  # rows are trials: name them
+
     @property
     def axes(self) -> list[str]:
         return list(self.space)
