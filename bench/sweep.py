@@ -65,7 +65,8 @@ def main() -> int:
         finally:
             cluster.close()
         n = args.points
-        figure("sweep.point_run_s (jobs 1, mean)", mean_point_s(root / "j1"), "s")
+        for mode in ("j1", "j2", "dask"):  # a point's own run, as its runner timed it
+            figure(f"sweep.point_run_s ({mode}, mean)", mean_point_s(root / mode), "s")
         figure(f"sweep.wall_s ({n} points, jobs 1)", t1, "s")
         figure(f"sweep.wall_s ({n} points, jobs 2)", t2, "s", t1 / t2, "jobs 1", "x1.6")
         figure(f"sweep.wall_s ({n} points, dask 2 workers)", td, "s", t1 / td, "jobs 1", "x1.6")

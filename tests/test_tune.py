@@ -38,6 +38,11 @@ def test_tune_searches_resumes_and_names_the_best_params(tmp_path: Path) -> None
     assert (out / "plot_trials.png").stat().st_size > 1000
     assert (out / "plot_importance.png").stat().st_size > 1000
     assert best["command"] in res.stderr
+    # an edited graph is another study: refused, nothing run, until --force
+    graph.write_text(GRAPH.replace("count: 5", "count: 4"))
+    res = rvdslam(*args, "--trials", "4")
+    assert res.returncode == 2 and "holds another study (its graph differ)" in res.stderr
+    assert not (out / "points" / "trial-0003").exists()
 
 
 def test_tune_rejects_a_bad_space_before_running(tmp_path: Path) -> None:

@@ -11,7 +11,6 @@ Outputs: the sweep's results.csv / results.md (the best params as a ready `--set
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -114,8 +113,10 @@ class Tune(Sweep):
         return self.study
 
     def _check_same_study(self) -> None:
+        """The folder's study must be this one: same resolved graph (so an edited graph or a
+        changed node default is noticed), overrides, metric, direction and space."""
         spec = {
-            "graph": str(self.graph),
+            "graph": self.baseline().resolved,
             "set": self.overrides,
             "metric": self.metric,
             "direction": self.direction,
@@ -125,11 +126,12 @@ class Tune(Sweep):
         if saved is None:
             self.study.set_user_attr("spec", spec)
         elif saved != spec:
+            changed = ", ".join(k for k in spec if saved.get(k) != spec[k])
             raise SweepError(
                 str(self.out),
                 None,
-                f"this folder holds another study ({json.dumps(saved)})",
-                "give another --out, or --force",
+                f"this folder holds another study (its {changed} differ)",
+                "give another --out, or --force to start again",
             )
 
     def finished(self) -> list[Any]:
