@@ -136,3 +136,24 @@ def test_missing_recording_on_the_worker_fails_the_point_naming_the_worker(
     cause = rows[0]["cause"]
     assert cause.startswith("worker ") and "host " in cause, cause
     assert f"{missing}: recording folder not found" in cause
+
+
+def test_run_folder_travels_small_files_and_big_ones_on_request(tmp_path: Path) -> None:
+    from rvdslam.runtime.sweep.remote import SMALL_BYTES, pack, unpack
+
+    run = tmp_path / "run"
+    (run / "logs").mkdir(parents=True)
+    (run / "summary.json").write_text("{}")
+    (run / "logs" / "a.log").write_text("x")
+    (run / "mesh.ply").write_bytes(b"\0" * (SMALL_BYTES + 1))
+    files, left = pack(run, everything=False)
+    assert sorted(files) == ["logs/a.log", "summary.json"] and left == ["mesh.ply"]
+    files, left = pack(run, everything=True)
+    assert len(files["mesh.ply"]) == SMALL_BYTES + 1 and left == []
+    out = tmp_path / "point"
+    record = unpack({"record": {"status": "completed"}, "files": files}, out)
+    assert record["status"] == "completed" and (out / "logs" / "a.log").read_text() == "x"
+    assert json.loads((out / "point.json").read_text()) == record
+    with pytest.raises(ValueError, match="outside"):
+        unpack({"record": {}, "files": {"../evil": b""}}, out)
+    assert not (tmp_path / "evil").exists()
