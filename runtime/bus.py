@@ -100,15 +100,25 @@ def freeze(msg: Message) -> Message:
 
 
 class Outlet:
-    """Publishes one output port; numbers messages per link so drops can be counted."""
+    """Publishes one output port; numbers messages per link so drops can be counted.
 
-    def __init__(self, session: zenoh.Session, key: str, compression: str = "none") -> None:
+    `realtime`: every remote consumer keeps the newest only, so when the link is saturated
+    (a radio link) Zenoh drops samples rather than blocking the producer, and they go at a
+    lower priority than lossless outputs (poses, status), which overtake them.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, key: str, compression: str = "none", realtime: bool = False
+    ) -> None:
         self.key = key
         self.compression = compression
+        self._session = session
         self._pub = session.declare_publisher(
             key,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.DATA,
+            congestion_control=zenoh.CongestionControl.DROP
+            if realtime
+            else zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.DATA_LOW if realtime else zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
         )
         self.sent = 0
@@ -129,7 +139,15 @@ class Outlet:
     def send_eos(self) -> None:
         for inlet in LOCAL.inlets(self.key):
             inlet.deliver_eos(self.sent)
-        self._put(encode_control(EOS, {"count": self.sent}))
+        # never dropped, even on a realtime link: without it the consumer would wait forever
+        self._session.put(
+            self.key,
+            encode_control(EOS, {"count": self.sent}),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.DATA,
+            allowed_destination=zenoh.Locality.REMOTE,
+            source_info=zenoh.SourceInfo(self._pub.id, self.sent),
+        )
 
     def matched(self) -> bool:
         """Whether a consumer in another process is subscribed."""
@@ -214,6 +232,12 @@ class Inlet:
             self.eos = True
             self.stats.emitted = max(self.stats.emitted, count)
             self._wake.notify_all()
+
+    @property
+    def lost(self) -> int:
+        """Messages the producer sent that never arrived (dropped by a saturated link)."""
+        s = self.stats
+        return max(0, s.emitted - s.received - s.dropped - len(self._items))
 
     # --- the node's thread (call with the shared condition held) ------------------------
     def pop(self) -> Delivery | None:

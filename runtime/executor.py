@@ -125,7 +125,9 @@ class Executor:
             o.listen = [free_tcp_endpoint().replace("tcp/", f"{proto}/", 1)]
         if not o.control_listen:  # always reachable by `rvdslam ctl` and `rvdslam status`
             o.control_listen = [free_tcp_endpoint().replace("tcp/", f"{proto}/", 1)]
-        self.data = open_session(o.listen, o.connect, security=o.security)
+        # across machines, no shared memory: on one host (tests, a bench through a proxy) Zenoh
+        # would hand large samples over in shared memory and bypass the link entirely
+        self.data = open_session(o.listen, o.connect, shm=o.machine is None, security=o.security)
         self.ctl = open_session(o.control_listen, o.control_connect, shm=False, security=o.security)
 
     def _graph_dir(self) -> Path | None:
@@ -173,6 +175,7 @@ class Executor:
                     self.data,
                     keys.data(self.opts.run_id, spec.name, port),
                     spec.compress.get(port, "none"),
+                    realtime=self._realtime_only(spec.name, port),
                 )
                 for port in spec.cls.outputs
             }
@@ -184,6 +187,16 @@ class Executor:
             self.runners[spec.name] = NodeRunner(
                 spec.name, node, group, outlets, paced=paced, on_exit=self._on_runner_exit
             )
+
+    def _realtime_only(self, node: str, port: str) -> bool:
+        """Whether every consumer in another process takes this output newest-only: then a
+        saturated link drops its samples instead of holding the producer back."""
+        modes = [
+            self.graph.nodes[c].inputs[p].mode
+            for c, p in self.graph.consumers(node, port)
+            if c in self.remote
+        ]
+        return bool(modes) and all(m == "realtime" for m in modes)
 
     def _declare_presence(self) -> None:
         lv = self.data.liveliness()
@@ -212,6 +225,7 @@ class Executor:
                     spec = self.graph.nodes.get(node)
                     where = f" on machine {spec.machine!r}" if spec and spec.machine else ""
                     self._fail(f"node {node!r}{where} vanished before it finished")
+                if node in self.remote:  # finished or not, nothing more will come from it
                     self._force_eos_from(node)
             self._changed.notify_all()
 
@@ -383,6 +397,17 @@ class Executor:
             r.command("stop")
             r.inlets.close()
 
+    def _linger(self) -> None:
+        """Keep the links open until every other process's nodes are done (or gone): over a
+        slow link our last messages and end of stream may still be on their way, and closing
+        now would cut them off and make us look vanished."""
+        deadline = time.monotonic() + self.opts.drain_s
+        with self._changed:
+            while time.monotonic() < deadline and not self.interrupted:
+                if all(n in self._done or n not in self._alive for n in self.remote):
+                    return
+                self._changed.wait(0.1)
+
     def _sample_memory(self) -> None:
         rss = psutil.Process().memory_info().rss / 2**20
         self._rss_peak = max(self._rss_peak, rss)
@@ -460,6 +485,7 @@ class Executor:
                 for r in self.runners.values():
                     r.start()
             self._supervise()
+            self._linger()
         finally:
             self._restore_signals(stop_handlers)
             for r in self.runners.values():

@@ -274,7 +274,9 @@ class NodeRunner:
             port: {
                 "from": inlet.key,
                 "received": inlet.stats.received,
-                "dropped": inlet.stats.dropped,
+                # overwritten in the queue, or lost on a saturated realtime link
+                "dropped": inlet.stats.dropped + inlet.lost,
+                "lost": inlet.lost,
                 "emitted": inlet.stats.emitted,
                 "queue": inlet.depth,
                 "capacity": inlet.capacity,
@@ -293,7 +295,7 @@ class NodeRunner:
             "outputs": dict(c.outputs),
             "rate_hz": round(c.rate_hz(), 3),
             "queue": sum(i.depth for i in self.inlets.inlets.values()),
-            "drops": sum(i.stats.dropped for i in self.inlets.inlets.values()),
+            "drops": sum(i.stats.dropped + i.lost for i in self.inlets.inlets.values()),
             "rejected": sum(i.screen.total for i in self.inlets.inlets.values()),
             "latency_ms": None if c.latency_s is None else round(c.latency_s * 1000, 2),
             "latency_max_ms": round(c.latency_max_s * 1000, 2),

@@ -1,0 +1,136 @@
+"""The chaser-ground link under a radio link's conditions, through Toxiproxy: 20 Mbit/s,
+100 ms each way with jitter (stalls). Realtime: the chaser keeps its sensor rate, every pose
+reaches the ground, frames to the ground are dropped and counted, the run ends normally.
+Lossless: nothing is lost and the chaser's memory stays bounded."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rvdslam.runtime.bus import free_tcp_endpoint
+from tests import toxiproxy
+from tests.conftest import CLI, REPO, read_summary, spawn, write_graph
+
+RATE = 30.0
+W, H = 240, 180  # 216 KB a frame raw: 6.5 MB/s at 30 Hz against the radio's 2.5 MB/s
+
+
+def graph(count: int, frames_mode: str) -> str:
+    return f"""\
+name: radio-{frames_mode}
+mode: realtime
+nodes:
+  cam:   {{type: "tests.nodes:FrameSource", machine: chaser,
+           params: {{count: {count}, width: {W}, height: {H}, rate_hz: {RATE}}}}}
+  relay: {{type: "tests.nodes:Relay", machine: chaser,
+           inputs: {{frames: {{from: cam/frames, mode: lossless}}}}}}
+  traj:  {{type: trajectory_writer, machine: ground,
+           inputs: {{poses: {{from: relay/poses, mode: lossless, queue: 64}}}}}}
+  sink:  {{type: "tests.nodes:SlowSink", machine: ground, params: {{path: ground.json}},
+           inputs: {{frames: {{from: relay/frames, mode: {frames_mode}, queue: 4}}}}}}
+"""
+
+
+@pytest.fixture(scope="module")
+def proxy_server():
+    """The ground in a network namespace of its own, the radio proxy at its door: the chaser
+    reaches the ground only through the proxy (on loopback, Zenoh's gossip would otherwise
+    find the direct path)."""
+    try:
+        toxiproxy.server_binary()
+        ns = toxiproxy.Namespace()
+    except toxiproxy.Unavailable as exc:
+        pytest.skip(f"Toxiproxy needs Go to build and the test root for a namespace: {exc}")
+    tp = toxiproxy.Toxiproxy(ns)
+    yield ns, tp
+    tp.close()
+    ns.close()
+
+
+def run_over_radio(tmp_path: Path, proxy_server, count: int, mode: str) -> dict:
+    """Ground listens in its namespace; the chaser reaches it only through the radio proxies."""
+    ns, tp = proxy_server
+    data, control = free_tcp_endpoint(), free_tcp_endpoint()  # ports free here, likely there
+    via = {n: tp.proxy(f"{mode}-{n}", ep) for n, ep in (("data", data), ("control", control))}
+    for name in via:
+        toxiproxy.radio(tp, f"{mode}-{name}")
+    g = write_graph(tmp_path, graph(count, mode))
+    outs = {m: tmp_path / m for m in ("chaser", "ground")}
+    common = ("run", str(g), "--wait", "60", "--quiet")
+    procs = {
+        "ground": spawn_in(
+            ns,
+            *common,
+            "--machine",
+            "ground",
+            "--out",
+            str(outs["ground"]),
+            "--listen",
+            data,
+            "--control-listen",
+            control,
+        ),
+        "chaser": spawn(
+            *common,
+            "--machine",
+            "chaser",
+            "--out",
+            str(outs["chaser"]),
+            "--connect",
+            via["data"],
+            "--control-connect",
+            via["control"],
+        ),
+    }
+    try:
+        codes = {m: p.wait(timeout=180) for m, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    assert codes == {"ground": 0, "chaser": 0}, {m: p.stderr.read() for m, p in procs.items()}
+    return {m: read_summary(outs[m]) for m in outs} | {"outs": outs}
+
+
+def spawn_in(ns: toxiproxy.Namespace, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [*ns.prefix, *CLI, *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _poses(out: Path) -> np.ndarray:
+    rows = [r for r in (out / "trajectory.txt").read_text().splitlines() if r[:1] != "#"]
+    return np.array([float(r.split()[0]) for r in rows])
+
+
+def test_realtime_keeps_the_rate_and_every_pose(tmp_path: Path, proxy_server) -> None:
+    count = 150
+    r = run_over_radio(tmp_path, proxy_server, count, "realtime")
+    cam = r["chaser"]["nodes"]["cam"]
+    assert cam["out"] == count and cam["rate_hz"] > 0.9 * RATE  # the sensor rate, kept
+    assert np.allclose(_poses(r["outs"]["ground"]), np.arange(count) / RATE, atol=1e-6)
+    link = r["ground"]["nodes"]["sink"]["links"]["frames"]
+    assert link["emitted"] == count
+    assert link["dropped"] > count // 3  # the radio carries well under half of them
+    assert link["received"] + link["dropped"] == count  # every frame arrived or was counted
+    seen = json.loads((r["outs"]["ground"] / "ground.json").read_text())
+    assert len(seen) == link["received"] and seen == sorted(seen)
+
+
+def test_lossless_loses_nothing_with_bounded_memory(tmp_path: Path, proxy_server) -> None:
+    count = 60  # 13 MB through 2.5 MB/s: about 5 s of back-pressure on the chaser
+    r = run_over_radio(tmp_path, proxy_server, count, "lossless")
+    seen = json.loads((r["outs"]["ground"] / "ground.json").read_text())
+    assert seen == list(range(count))
+    assert len(_poses(r["outs"]["ground"])) == count
+    mem = r["chaser"]["processes"]["main"]
+    assert mem["rss_peak_mb"] - mem["rss_start_mb"] < 100  # bounded queues, not a backlog
