@@ -27,6 +27,7 @@ SUITE = [  # (script, what it measures, issue)
     ("pose_graph", "drift with and without loop closure", "drift reduction"),
     ("targets", "every tracker +- pose graph on every library target", "generalisation"),
     ("sweep", "an 8-point sweep with --jobs 1, --jobs 2 and on a 2-worker Dask cluster", "sweeps"),
+    ("link", "bytes/s per link with and without compression; a radio link", "chaser-ground link"),
 ]
 
 

@@ -1,0 +1,99 @@
+"""The chaser-ground link: bytes per second per link with and without compression, and a split
+run through a radio link (Toxiproxy: 20 Mbit/s, 100 ms each way with jitter) in realtime and
+lossless mode, the ground in a network namespace of its own.
+
+Compression: the 60 frames of recordings/scenario-arc (512x424, the reference scenario),
+encoded as on the wire (`runtime.codec`), at the Kinect's 15 Hz. Radio: the tests' graph
+(`tests/test_link_radio.py`: 240x180 frames at 30 Hz, a pose per frame).
+
+    python -m bench.link
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench.figures import REPO, figure
+from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.runtime.codec import COMPRESSIONS, encode
+from tests import toxiproxy
+from tests.test_link_radio import RATE, run_over_radio
+
+RECORDING = REPO / "recordings" / "scenario-arc"
+KINECT_HZ = 15.0
+RADIO_BPS = 20e6 / 8
+
+
+def frames() -> list[RGBDFrame]:
+    depth = sorted((RECORDING / "depth").glob("*.png"))
+    rgb = sorted((RECORDING / "rgb").glob("*.png"))
+    return [
+        RGBDFrame(
+            seq=i,
+            stamp=i / KINECT_HZ,
+            depth=cv2.imread(str(d), cv2.IMREAD_UNCHANGED),
+            color=cv2.imread(str(c))[..., ::-1].copy(),
+        )
+        for i, (d, c) in enumerate(zip(depth, rgb, strict=True))
+    ]
+
+
+def compression() -> None:
+    fs = frames()
+    raw = None
+    for codec in COMPRESSIONS:
+        size = float(np.mean([len(encode(f, {"lseq": f.seq}, codec)) for f in fs]))
+        raw = raw or size
+        rate = size * KINECT_HZ
+        figure(
+            f"link frames {codec} at {KINECT_HZ:g} Hz",
+            rate / 1e6,
+            "MB/s",
+            ratio=size / raw,
+            peer="none",
+            goal=f"radio {RADIO_BPS / 1e6:.1f} MB/s: {'fits' if rate < RADIO_BPS else 'too much'}",
+        )
+
+
+def radio() -> None:
+    try:
+        toxiproxy.server_binary()
+        ns = toxiproxy.Namespace()
+    except toxiproxy.Unavailable as exc:
+        print(f"radio link: skipped ({exc})")
+        return
+    tp = toxiproxy.Toxiproxy(ns)
+    try:
+        for mode, count in (("realtime", 150), ("lossless", 60)):
+            with tempfile.TemporaryDirectory() as tmp:
+                r = run_over_radio(Path(tmp), (ns, tp), count, mode)
+            cam = r["chaser"]["nodes"]["cam"]
+            link = r["ground"]["nodes"]["sink"]["links"]["frames"]
+            poses = r["ground"]["nodes"]["traj"]["links"]["poses"]
+            mem = r["chaser"]["processes"]["main"]
+            figure(f"radio {mode}: chaser sensor rate", cam["rate_hz"], "Hz", goal=f"{RATE:g}")
+            figure(f"radio {mode}: poses at the ground", poses["received"], "of", goal=str(count))
+            figure(f"radio {mode}: frames at the ground", link["received"], "of", goal=str(count))
+            figure(f"radio {mode}: frames dropped, counted", link["dropped"], "frames")
+            figure(
+                f"radio {mode}: chaser memory growth",
+                mem["rss_peak_mb"] - mem["rss_start_mb"],
+                "MB",
+            )
+    finally:
+        tp.close()
+        ns.close()
+
+
+def main() -> int:
+    compression()
+    radio()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
