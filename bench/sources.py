@@ -135,9 +135,10 @@ def realsense_playback_fps(
     return fps
 
 
-def recorder_fps(frames: int) -> float:
+def recorder_fps(frames: int) -> tuple[float, float]:
     """Frames per second the recorder sustains writing 512x424 RGB-D PNGs (the shipped scenario
-    frames, cycled, so the PNG encoder sees real content)."""
+    frames, cycled, so the PNG encoder sees real content): by the wall clock, and by this
+    process's CPU time (what one otherwise idle core would give: the machine is shared)."""
     import tempfile
 
     from rvdslam.nodes.sinks.recorder import Recorder
@@ -146,16 +147,17 @@ def recorder_fps(frames: int) -> float:
     source = [e["frames"] for e in TumReader(path=str(SHIPPED), stop=20).generate()]
     with tempfile.TemporaryDirectory() as tmp:
         rec = Recorder(context=NodeContext(out_dir=Path(tmp)), path="rec")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k in range(frames):
             rec.process("frames", source[k % len(source)].replace(seq=k, stamp=k / 60.0))
         rec.finish()
         fps = frames / (time.perf_counter() - t0)
+        cpu_fps = frames / (time.process_time() - c0)
         rec.close()
         written = len((Path(tmp) / "rec" / "depth.txt").read_text().splitlines()) - 2
     if written != frames:
         raise RuntimeError(f"recorder wrote {written} of {frames} frames")
-    return fps
+    return fps, cpu_fps
 
 
 def stereo_depth_error(frames: int) -> tuple[float, float, float]:
@@ -193,8 +195,12 @@ def sensor_figures(frames: int) -> None:
                 fps = realsense_playback_fps(w, h, frames, align, compress)
                 tag = f"{w}x{h}_{align}_{'compressed' if compress else 'raw'}"
                 print(f"realsense_playback_{tag}_fps {fps:.1f} Hz {fps / 90:.2f}x goal 90 Hz")
-    fps = recorder_fps(frames)
+    fps, cpu_fps = recorder_fps(frames)
     print(f"recorder_512x424_rgbd_fps {fps:.1f} Hz {fps / 60:.2f}x goal 60 Hz (no frame dropped)")
+    print(
+        f"recorder_512x424_rgbd_cpu_fps {cpu_fps:.1f} Hz {cpu_fps / 60:.2f}x goal 60 Hz "
+        "(per CPU second of this process)"
+    )
 
 
 def main() -> None:
