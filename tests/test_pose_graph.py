@@ -194,3 +194,42 @@ def test_keyframe_tsdf_takes_a_correction_before_its_key_frame() -> None:
     mesh = [m for p, m in mapper.finish() if p == "mesh"][0]
     assert mapper.rebuilds == 1 and len(mesh.vertices) > 0
     np.testing.assert_allclose(np.median(mesh.vertices[:, 2]), 1.0, atol=0.01)
+
+
+def _loop_pair(scenario: Scenario, graph: PoseGraph, old: int, new: int, T_odom_new: np.ndarray):
+    """Key frames of frames `old` and `new` (`new` with odometry pose `T_odom_new`, half a
+    turn or more of travel later) in a fresh graph: what `verify_loop` needs."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    fa, fb = scenario.frame(old), scenario.frame(new)
+    travel = 360.0 * (new - old) / FRAMES
+    a = KeyFrame(0, old, fa.stamp, fa.gt_pose, fa.gt_pose, keyframe_cloud(fa, graph.params), 0.0)
+    b = KeyFrame(1, new, fb.stamp, fb.gt_pose, T_odom_new, keyframe_cloud(fb, graph.params), travel)
+    graph.keyframes, graph.graph = [a, b], reg.PoseGraph()
+    for T in (fa.gt_pose, T_odom_new):
+        graph.graph.nodes.append(reg.PoseGraphNode(T))
+    return a, b, fb.gt_pose
+
+
+def test_symmetric_false_loop_refused_true_loop_accepted() -> None:
+    """Issue 12: on a near-symmetric body fitness and RMSE do not tell a false loop from a
+    true one. The upper stage (flat spin, 24 deg/s, no lab): a view matched against the
+    view half a turn earlier, its end-over-end near-mirror, with odometry that thinks they
+    are one view (measured: fitness 0.82, RMSE 6.3 mm, a 7.6 deg correction, conditioning
+    3.7e-3: it passed every old test, 180 deg wrong) is refused as ambiguous, while the same
+    view matched a revolution later is accepted (fitness 0.998, RMSE 3.6 mm, 0.26 deg)."""
+    scenario = Scenario(target="upper_stage", background=False, spin_rate_dps=SPIN_DPS)
+    graph = PoseGraph()
+    half = scenario.frame(FRAMES // 2).gt_pose
+    a, b, _ = _loop_pair(scenario, graph, FRAMES // 2, FRAMES, half)
+    false, evidence = graph.verify_loop(b, a)
+    print("false", evidence)
+    assert not false.accepted and false.reason.startswith("ambiguous")
+    assert evidence["rival_deg"] > 170  # the other answer is the truth, half a turn away
+    a, b, truth = _loop_pair(scenario, graph, 0, FRAMES, scenario.frame(FRAMES).gt_pose)
+    true, evidence = graph.verify_loop(b, a)
+    print("true", evidence)
+    assert true.accepted, evidence
+    error = se3.inv(se3.inv(a.T_odom) @ truth) @ true.T_target_source
+    assert np.degrees(se3.rotation_angle(error)) < 1.0

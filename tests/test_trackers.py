@@ -20,7 +20,8 @@ import open3d as o3d
 import pytest
 from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
 
-from rvdslam.nodes.lib import camera, metrics, se3, tum
+from rvdslam.nodes.drivers.scenario import Scenario
+from rvdslam.nodes.lib import camera, degeneracy, metrics, se3, tum
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.base import Tracker
 from rvdslam.nodes.trackers.difodo import Difodo
@@ -389,3 +390,52 @@ def test_identical_runs_give_identical_trajectories(arc: list[RGBDFrame], name: 
     icp ended 0.245 m and 1.345 m ATE on two identical runs; Open3D's threaded sums)."""
     first, second = (run_any(REPEATABLE[name](), arc[:16]) for _ in range(2))
     np.testing.assert_array_equal([p.T for p in first], [p.T for p in second])
+
+
+# --- a degenerate view: the upper stage end-on -------------------------------------------
+@pytest.fixture(scope="module")
+def stage_end_on() -> list[RGBDFrame]:
+    """60 frames (4 s) of the upper stage's flat spin at 6 deg/s, no lab, around its
+    end-on view (spin 248-272 deg): a disc whose roll depth cannot see."""
+    scenario = Scenario(target="upper_stage", background=False, spin_rate_dps=6.0)
+    return [scenario.frame(i) for i in range(620, 680)]
+
+
+def test_end_on_disc_is_degenerate_in_roll(stage_end_on: list[RGBDFrame]) -> None:
+    """The view's information leaves roll about the stage axis (the optical axis, end-on)
+    unconstrained (weakest/strongest 1.3e-3 at 264 deg), while the GEO mock-up's view at
+    the same spin angle constrains every direction (weakest 0.03 and more)."""
+    frame = stage_end_on[40]  # spin 264 deg
+    geo = Scenario(target="geo", background=False, spin_rate_dps=6.0).frame(660)
+    for f, degenerate in ((frame, True), (geo, False)):
+        z = f.depth_m()
+        info = degeneracy.surface_information(z, f.K, 4)
+        c = degeneracy.analyse(info, *degeneracy.view_extent(z, f.K, 4), 3e-3)
+        assert c.degenerate is degenerate, c.values / c.values[-1]
+    c = degeneracy.analyse(
+        degeneracy.surface_information(frame.depth_m(), frame.K, 4),
+        *degeneracy.view_extent(frame.depth_m(), frame.K, 4),
+        3e-3,
+    )
+    assert c.weakest() == "rz" and np.count_nonzero(~c.constrained) == 1
+
+
+def test_motion_model_carries_the_pose_through_the_degenerate_view(
+    stage_end_on: list[RGBDFrame],
+) -> None:
+    """kiss_icp through the end-on span: with the constant-spin model in the unconstrained
+    direction the end drift over these 24 deg was 37 mm / 3.7 deg, without it (ratio 0)
+    192 mm / 8.0 deg (measured); most frames are reported degenerate, none without."""
+    ref = np.array([se3.inv(stage_end_on[0].gt_pose) @ f.gt_pose for f in stage_end_on])
+    drift = {}
+    for ratio in (3e-3, 0.0):
+        tracker = KissIcp(degenerate_ratio=ratio)
+        poses = run(tracker, stage_end_on)
+        assert all(p.tracking_ok for p in poses)
+        flagged = sum(p.degenerate for p in poses)
+        assert tracker.summary()["frames_degenerate"] == flagged
+        assert (flagged >= 40) if ratio else (flagged == 0)
+        drift[ratio] = metrics.end_drift(ref, np.array([p.T for p in poses]))
+    print({r: (d.trans_m, d.rot_deg) for r, d in drift.items()})
+    assert drift[3e-3].rot_deg < 5.5 and drift[3e-3].rot_deg < 0.6 * drift[0.0].rot_deg
+    assert drift[3e-3].trans_m < 0.06 and drift[3e-3].trans_m < 0.5 * drift[0.0].trans_m

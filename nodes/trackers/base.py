@@ -53,10 +53,13 @@ class TrackerParams(Params):
         10.0, gt=0, description="rotation per frame above which a step is implausible [deg]"
     )
     # Rendered 2 m views of every library target (end-on, 30 deg, side): the stage end-on
-    # (roll, 2.7e-4), the sphere (7e-5) and the cubesat face-on (8e-5) fall below 1e-3;
-    # every other view's weakest direction is above 2.7e-3 (the stage seen from the side).
+    # (roll, 2.7e-4), the sphere (7e-5) and the cubesat face-on (8e-5) are far below 3e-3;
+    # the stage tilted or from the side 2.8-3.4e-3; geo, debris above 0.02. Over one
+    # revolution of the stage at 30 deg/s (scenario, no lab, 180 frames) 3e-3 flagged 50 of
+    # 180 frames and cut ATE from 925 to 679 mm (kiss_icp) and 357 to 288 mm (rgbd_odometry);
+    # 1e-3 flagged none, 1e-2 made kiss_icp worse (1199 mm); geo: no frame flagged at 3e-3.
     degenerate_ratio: float = Field(
-        1e-3,
+        3e-3,
         ge=0,
         lt=1,
         description="a direction whose information is below this fraction of the strongest "

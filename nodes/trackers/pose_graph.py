@@ -45,9 +45,12 @@ from typing import Any
 import numpy as np
 import open3d as o3d
 from pydantic import Field
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
-from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib import degeneracy, se3
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.serial import open3d_serial
 from rvdslam.runtime.node import Emitted, Params, Processor
 
 _reg = o3d.pipelines.registration
@@ -114,7 +117,35 @@ class PoseGraphParams(Params):
         0.3, gt=0, description="loop refused when ICP moves the predicted pose more [m]"
     )
     loop_max_correction_deg: float = Field(
-        20.0, gt=0, description="loop refused when ICP rotates the predicted pose more [deg]"
+        5.0,
+        gt=0,
+        description="loop refused when ICP rotates the predicted pose more than this plus "
+        "`loop_drift_fraction` of the rotation travelled since the matched key frame [deg]",
+    )
+    # Issue 12: true loops on the stage needed 29 deg after one revolution of degenerate
+    # odometry; 0.1 of the travel (36 deg a revolution) admits them where 20 deg did not.
+    loop_drift_fraction: float = Field(
+        0.1, ge=0, le=1, description="odometry rotation drift allowed per degree travelled [1]"
+    )
+    loop_degenerate_ratio: float = Field(
+        3e-3,
+        ge=0,
+        lt=1,
+        description="loop refused when its alignment's weakest direction carries less than "
+        "this fraction of the strongest's information (ill-conditioned) [1]",
+    )
+    loop_starts_deg: list[float] = Field(
+        [-60.0, 60.0],
+        description="corroboration: ICP again from the guess turned this much about the "
+        "target's view axis; a different answer as good as the first is ambiguity [deg]",
+    )
+    loop_flip_starts: bool = Field(
+        True,
+        description="corroboration: also from the guess turned 180 deg about each principal "
+        "axis of the matched cloud (a near-symmetric body's mirror-like match)",
+    )
+    loop_agree_deg: float = Field(
+        3.0, gt=0, description="corroboration: answers within this agree [deg]"
     )
     edge_prune_threshold: float = Field(
         0.25, gt=0, lt=1, description="optimiser: loop edges with line-process weight below go"
@@ -205,6 +236,37 @@ def overlap(frame: RGBDFrame, key: RGBDFrame, T_key_frame: np.ndarray, tol: floa
     return float(np.count_nonzero(hit)) / len(pts)
 
 
+def edge_information(
+    source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, max_dist: float, T: np.ndarray
+) -> np.ndarray:
+    """6x6 information of an alignment, in Open3D's order (rx ry rz x y z), point-to-plane.
+
+    Open3D's `get_information_matrix_from_point_clouds` is point-to-point: it said a disc's
+    roll was constrained (issue 12: four edges wrong by 29 deg in all). This one sums J^T W J
+    with J = [q x n, n] over the source points q (in the target frame) within `max_dist` of a
+    target point with normal n, W the depth noise's inverse variance relative to that at 1 m
+    (so its scale stays Open3D's); a floor of 1e-6 of the largest eigenvalue keeps it
+    invertible.
+    """
+    q = np.asarray(source.points) @ T[:3, :3].T + T[:3, 3]
+    dist, idx = cKDTree(np.asarray(target.points)).query(q, k=1, distance_upper_bound=max_dist)
+    hit = np.isfinite(dist)
+    n = np.asarray(target.normals)[idx[hit]]
+    H = degeneracy.point_to_plane_information(q[hit], n) * degeneracy.axial_noise_m(1.0) ** 2
+    H = H[np.ix_([3, 4, 5, 0, 1, 2], [3, 4, 5, 0, 1, 2])]
+    return H + 1e-6 * max(float(np.linalg.eigvalsh(H)[-1]), 1e-12) * np.eye(6)
+
+
+def _constraint(info_o3d: np.ndarray, cloud: o3d.geometry.PointCloud, ratio: float) -> Any:
+    """`degeneracy.analyse` of an Open3D-ordered information matrix about `cloud`'s centroid."""
+    order = [3, 4, 5, 0, 1, 2]  # (rx ry rz x y z) -> (x y z rx ry rz)
+    info = info_o3d[np.ix_(order, order)]
+    pts = np.asarray(cloud.points)
+    c = pts.mean(axis=0)
+    lever = float(np.sqrt(np.mean(np.sum((pts - c) ** 2, axis=1))))
+    return degeneracy.analyse(info, c, lever, ratio)
+
+
 def correction(T_guess: np.ndarray, T: np.ndarray) -> tuple[float, float]:
     """How far `T` is from `T_guess`: translation [m] and rotation [deg]."""
     D = se3.inv(T_guess) @ T
@@ -234,6 +296,8 @@ class PoseGraph(Processor):
         self.loop_checks = 0
         self.loops_rejected = 0
         self.loops_pruned = 0
+        self.loops_reverted = 0
+        self.loop_log: list[dict[str, Any]] = []  # every loop check with its evidence
         self.optimisations = 0
         self.edges_refined = 0
         self.edges_kept_tracker = 0
@@ -343,24 +407,22 @@ class PoseGraph(Processor):
         guess = se3.inv(prev.T_odom) @ kf.T_odom
         T = guess
         if p.refine_edges:
-            check = self.align(kf, prev, guess, p.edge_max_dist, edge=True)
+            check = self.align(kf, prev, guess, p.edge_max_dist)
             if check.accepted:
                 T = check.T_target_source
                 self.edges_refined += 1
             else:
                 self.edges_kept_tracker += 1
-        info = _reg.get_information_matrix_from_point_clouds(
-            kf.cloud, prev.cloud, p.edge_max_dist[-1], T
-        )
+        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
         self.graph.edges.append(_reg.PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False))
         return T
 
     def _local_edge(self, kf: KeyFrame, older: KeyFrame) -> None:
         """A checked extra edge to a recent key frame (uncertain: the optimiser may prune it)."""
         guess = se3.inv(self.node_pose(older.index)) @ self.node_pose(kf.index)
-        check = self.align(kf, older, guess, self.params.edge_max_dist, edge=True)
+        check = self.align(kf, older, guess, self.params.edge_max_dist)
         if check.accepted:
-            info = _reg.get_information_matrix_from_point_clouds(
+            info = edge_information(
                 kf.cloud, older.cloud, self.params.edge_max_dist[-1], check.T_target_source
             )
             self.graph.edges.append(
@@ -375,23 +437,25 @@ class PoseGraph(Processor):
         target: KeyFrame,
         guess: np.ndarray,
         distances: list[float],
-        edge: bool = False,
+        bounds: tuple[float, float] | None = None,
     ) -> LoopCheck:
         """Multi-scale point-to-plane ICP of `source` onto `target` from `guess`, gated by
-        fitness, RMSE and the size of the correction (the edge bounds when `edge`)."""
+        fitness, RMSE and the size of the correction (`bounds` [m, deg]; the edge bounds by
+        default)."""
         p = self.params
         T = guess
         r = None
-        for d in distances:
-            r = _reg.registration_icp(
-                source.cloud,
-                target.cloud,
-                d,
-                T,
-                _reg.TransformationEstimationPointToPlane(),
-                _reg.ICPConvergenceCriteria(max_iteration=30),
-            )
-            T = np.array(r.transformation)
+        with open3d_serial():  # repeatable sums
+            for d in distances:
+                r = _reg.registration_icp(
+                    source.cloud,
+                    target.cloud,
+                    d,
+                    T,
+                    _reg.TransformationEstimationPointToPlane(),
+                    _reg.ICPConvergenceCriteria(max_iteration=30),
+                )
+                T = np.array(r.transformation)
         assert r is not None
         dm, dd = correction(guess, T)
         reason = ""
@@ -399,10 +463,9 @@ class PoseGraph(Processor):
             reason = f"fitness {r.fitness:.2f} < {p.loop_min_fitness}"
         elif r.inlier_rmse > p.loop_max_rmse:
             reason = f"rmse {r.inlier_rmse * 1000:.1f} mm > {p.loop_max_rmse * 1000:.1f} mm"
-        max_m = p.edge_max_correction_m if edge else p.loop_max_correction_m
-        max_deg = p.edge_max_correction_deg if edge else p.loop_max_correction_deg
+        max_m, max_deg = bounds or (p.edge_max_correction_m, p.edge_max_correction_deg)
         if not reason and (dm > max_m or dd > max_deg):
-            reason = f"correction {dm * 1000:.0f} mm {dd:.1f} deg beyond bounds"
+            reason = f"correction {dm * 1000:.0f} mm {dd:.1f} deg beyond {max_deg:.1f} deg"
         return LoopCheck(not reason, T, float(r.fitness), float(r.inlier_rmse), dm, dd, reason)
 
     def align_frame(self, frame: RGBDFrame, kf: KeyFrame, guess: np.ndarray) -> LoopCheck:
@@ -447,22 +510,23 @@ class PoseGraph(Processor):
         return [o for _, o in found[: p.loop_candidates]]
 
     def _close_loops(self, kf: KeyFrame) -> bool:
-        added = False
+        """Verify each candidate (`verify_loop`), add the accepted as uncertain edges, and
+        optimise; if the optimised graph bends an odometry edge where its data constrains it
+        (`_consistent`), the loops are taken back and the graph restored."""
+        added: list[tuple[int, int]] = []
+        before = ([np.array(n.pose) for n in self.graph.nodes], len(self.graph.edges))
         for other in self.loop_candidates(kf):
-            guess = se3.inv(self.node_pose(other.index)) @ self.node_pose(kf.index)
-            check = self.align(kf, other, guess, self.params.loop_max_dist)
+            check, evidence = self.verify_loop(kf, other)
             self.loop_checks += 1
+            self.loop_log.append(evidence)
             if not check.accepted:
                 self.loops_rejected += 1
                 self.ctx.log.debug(
-                    "%s: loop %d->%d refused: %s",
-                    self.ctx.name,
-                    kf.index,
-                    other.index,
+                    "%s: loop %d->%d refused: %s", self.ctx.name, kf.index, other.index,
                     check.reason,
-                )
+                )  # fmt: skip
                 continue
-            info = _reg.get_information_matrix_from_point_clouds(
+            info = edge_information(
                 kf.cloud, other.cloud, self.params.loop_max_dist[-1], check.T_target_source
             )
             self.graph.edges.append(
@@ -471,8 +535,106 @@ class PoseGraph(Processor):
                 )
             )
             self.loops.append((kf.index, other.index))
-            added = True
-        return added
+            added.append((kf.index, other.index))
+        if not added:
+            return False
+        self._optimise()
+        worst = self._inconsistency_deg()
+        if worst > self.params.loop_agree_deg:
+            self._restore(before, added, worst)
+        return True
+
+    def verify_loop(self, kf: KeyFrame, other: KeyFrame) -> tuple[LoopCheck, dict[str, Any]]:
+        """A loop is accepted only if ICP fits, its correction is within the odometry's
+        uncertainty since `other` (a bound growing with the rotation travelled), its
+        alignment is well conditioned, and ICP from rotated starts finds no other answer
+        as good (a symmetric body's false match is one of several)."""
+        p = self.params
+        guess = se3.inv(self.node_pose(other.index)) @ self.node_pose(kf.index)
+        travel = kf.travel_deg - other.travel_deg
+        bound = p.loop_max_correction_deg + p.loop_drift_fraction * travel
+        check = self.align(kf, other, guess, p.loop_max_dist, (p.loop_max_correction_m, bound))
+        evidence: dict[str, Any] = {
+            "seq": kf.seq, "matched_seq": other.seq, "fitness": round(check.fitness, 4),
+            "rmse_mm": round(1000 * check.rmse, 2), "correction_mm": round(1000 * check.correction_m, 1),
+            "correction_deg": round(check.correction_deg, 2), "bound_deg": round(float(bound), 2),
+        }  # fmt: skip
+        if check.accepted:
+            info = edge_information(
+                kf.cloud, other.cloud, p.loop_max_dist[-1], check.T_target_source
+            )
+            constraint = _constraint(info, other.cloud, p.loop_degenerate_ratio)
+            evidence["weakest_ratio"] = float(constraint.values[0] / constraint.values[-1])
+            reason = ""
+            if constraint.degenerate:
+                reason = f"ill-conditioned: {constraint.weakest()} unconstrained"
+            else:
+                spread = self._rival_deg(kf, other, guess, check, constraint)
+                evidence["rival_deg"] = round(spread, 2)
+                if spread > p.loop_agree_deg:
+                    reason = f"ambiguous: an answer {spread:.1f} deg away fits as well"
+            if reason:
+                check = dataclasses.replace(check, accepted=False, reason=reason)
+        evidence["accepted"], evidence["reason"] = check.accepted, check.reason
+        return check, evidence
+
+    def _rival_deg(
+        self, kf: KeyFrame, other: KeyFrame, guess: np.ndarray, check: LoopCheck, c: Any
+    ) -> float:
+        """The largest angle from the loop's answer to an answer ICP finds as well (fitness
+        within 5 %, RMSE within 5 %) from the guess turned about the alignment's weakest
+        rotation axis (the first eigen-direction, weakest first, that is mostly rotation)
+        through the view's centroid by each of `loop_starts_deg`, and by 180 deg about each
+        principal axis of the matched cloud (`loop_flip_starts`). On the upper stage a
+        revolution apart, a view matched against the one half a turn away (its end-over-end
+        mirror) passed fitness 0.82, RMSE 6.3 mm, a 7.6 deg correction and the conditioning
+        test, wrong by 180 deg; the flipped starts are what exposes it."""
+        rotational = [j for j in range(6) if np.linalg.norm(c.vectors[3:, j]) > 0.5]
+        axis = c.vectors[3:, rotational[0]] if rotational else np.array([0.0, 0.0, 1.0])
+        axis = axis / np.linalg.norm(axis)
+        starts = [np.radians(a) * axis for a in self.params.loop_starts_deg]
+        if self.params.loop_flip_starts:
+            pts = np.asarray(other.cloud.points)
+            _, _, principal = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)
+            starts += [np.pi * v for v in principal]
+        pivot = se3.make(t=c.pivot)
+        worst = 0.0
+        for rotvec in starts:
+            turn = pivot @ se3.make(Rotation.from_rotvec(rotvec).as_matrix()) @ se3.inv(pivot)
+            alt = self.align(kf, other, turn @ guess, self.params.loop_max_dist, (np.inf, np.inf))
+            if alt.fitness >= 0.95 * check.fitness and alt.rmse <= 1.05 * check.rmse:
+                worst = max(worst, correction(check.T_target_source, alt.T_target_source)[1])
+        return worst
+
+    def _inconsistency_deg(self) -> float:
+        """The largest rotation by which the optimised graph departs from an odometry edge,
+        counted only in the directions that edge's data constrains [deg]."""
+        worst = 0.0
+        for e in self.graph.edges:
+            if e.uncertain:
+                continue
+            T = se3.inv(self.node_pose(e.target_node_id)) @ self.node_pose(e.source_node_id)
+            delta = se3.log(se3.inv(np.array(e.transformation)) @ T)
+            kf = self.keyframes[e.target_node_id]
+            c = _constraint(np.array(e.information), kf.cloud, self.params.loop_degenerate_ratio)
+            worst = max(worst, float(np.degrees(np.linalg.norm(c.project(delta)[3:]))))
+        return worst
+
+    def _restore(
+        self, before: tuple[list[np.ndarray], int], added: list[tuple[int, int]], worst: float
+    ) -> None:
+        """Take this key frame's loops back and restore the graph as it was before them."""
+        poses, n_edges = before
+        edges = [e for e in self.graph.edges][:n_edges]
+        self.graph.edges.clear()
+        for e in edges:
+            self.graph.edges.append(e)
+        for node, T in zip(self.graph.nodes, poses, strict=False):
+            node.pose = T
+        self.loops = [lp for lp in self.loops if lp not in added]
+        self.loops_reverted += len(added)
+        for entry in self.loop_log[-len(added) :]:
+            entry["reverted"] = f"optimised graph bent an odometry edge by {worst:.1f} deg"
 
     def _optimise(self) -> None:
         """Levenberg-Marquardt with line-process pruning; counts loops the optimiser dropped."""
@@ -563,10 +725,12 @@ class PoseGraph(Processor):
             "edges_kept_tracker": self.edges_kept_tracker,
             "frames_refined": self.frames_refined,
             "loop_checks": self.loop_checks,
-            "loops_accepted": len(self.loops) + self.loops_pruned,
+            "loops_accepted": len(self.loops) + self.loops_pruned + self.loops_reverted,
             "loops_rejected": self.loops_rejected,
             "loops_pruned": self.loops_pruned,
             "loops_kept": len(self.loops),
+            "loops_reverted": self.loops_reverted,
+            "loop_log": self.loop_log,
             "optimisations": self.optimisations,
             "process_ms_mean": 1000 * self.process_s / n if n else None,
             "rate_hz": n / self.process_s if self.process_s else None,
