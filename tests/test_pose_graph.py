@@ -233,3 +233,38 @@ def test_symmetric_false_loop_refused_true_loop_accepted() -> None:
     assert true.accepted, evidence
     error = se3.inv(se3.inv(a.T_odom) @ truth) @ true.T_target_source
     assert np.degrees(se3.rotation_angle(error)) < 1.0
+
+
+def test_never_worse_than_its_odometry_on_the_stage_at_high_spin() -> None:
+    """The upper stage (near-symmetric, its end-over-end mirror half a turn away) at 60 deg/s
+    over 1.1 revolutions, half resolution, odometry = ground truth with a per-frame bias
+    (1.2 mm and 0.11 deg a frame, mostly roll): every accepted loop must be right (within
+    2 deg of the truth; issue 12: 65 of 101 were wrong by more) and the final trajectory no
+    worse than the odometry it was given. Measured: odometry ATE 45 mm, end 154 mm / 5.1 deg;
+    graph 20 mm, 7.8 mm / 0.73 deg; 17 loop checks, 5 accepted (all right), 12 refused."""
+    half = {"width": 256, "height": 212, "fx": 183.1, "fy": 183.1, "cx": 129.85, "cy": 101.1}
+    scenario = Scenario(
+        target="upper_stage", background=False, spin_rate_dps=60.0, duration_deg=400, **half
+    )
+    bias = se3.exp(np.array([8e-4, -6e-4, 6e-4, 2e-4, 3e-4, -1.9e-3]))
+    graph = PoseGraph()
+    gt, odom = [], []
+    for i in range(scenario.n_frames):
+        frame = scenario.frame(i)
+        T = odom[-1] @ se3.inv(gt[-1]) @ frame.gt_pose @ bias if i else np.eye(4)
+        gt.append(frame.gt_pose)
+        odom.append(T)
+        fields = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame)}
+        graph.process("frames", PosedFrame(**fields, pose=T))
+    final = np.array([m.T for port, m in graph.finish() if port == "trajectory"])
+    gt, odom = np.array(gt), np.array(odom)
+    before, after = errors(gt, odom), errors(gt, final)
+    summary = graph.summary()
+    print("odometry", before, "graph", after, {k: v for k, v in summary.items() if "loop" in k})
+    for loop in summary["loop_log"]:
+        if loop["accepted"] and "reverted" not in loop:
+            i, j = loop["seq"], loop["matched_seq"]
+            T_true = se3.inv(gt[j]) @ gt[i]
+            T_graph = se3.inv(final[j]) @ final[i]
+            assert np.degrees(se3.rotation_angle(se3.inv(T_true) @ T_graph)) < 2.0, loop
+    assert after[0] <= before[0] and after[2] <= before[2]
