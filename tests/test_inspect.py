@@ -4,7 +4,7 @@ A real run in its own process (source -> depth_range -> a sink that writes each 
 of valid depth pixels); the verbs are real processes too. `param set filt.z_min 1.5` must
 change what the filter emits mid-run: every frame before keeps its depth at 1 m (all of its 768
 pixels but the 3 or 4 that carry the frame number), every frame the sink writes after the set
-has none.
+has none (but that frame-number pixel once it passes 1.5).
 """
 
 from __future__ import annotations
@@ -121,10 +121,12 @@ def test_inspection_verbs_and_a_live_param_on_a_running_graph(live_run) -> None:
     wait_for(lambda: len(counts(out)) > before + 30)
     assert proc.poll() is None  # still running
     seen = counts(out)
-    change = next(i for i, (_, n) in enumerate(seen) if n == 0)
+    # after the set at most the pixel carrying the frame number is left (it reads 1.5 m and
+    # more from frame 1500 on, which a slow machine reaches)
+    change = next(i for i, (_, n) in enumerate(seen) if n <= 1)
     assert change >= before - 5  # nothing changed before the set...
     assert all(n >= 764 for _, n in seen[:change])  # 1 m everywhere, kept
-    assert all(n == 0 for _, n in seen[change:])  # ...and every frame after it has no depth
+    assert all(n <= 1 for _, n in seen[change:])  # ...and every frame after it has no depth
     assert rvdslam("param", "get", "filt.z_min", *g).stdout.strip() == "filt.z_min = 1.5"
 
     res = rvdslam("logs", "sink", *g)
