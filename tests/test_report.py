@@ -12,8 +12,10 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 from tests.conftest import CLI, REPO, rvdslam
@@ -98,8 +100,12 @@ def test_view_without_a_display_serves_the_web_viewer(run: tuple[Path, str]) -> 
     )
     try:
         first = [proc.stdout.readline() for _ in range(2)]
+        time.sleep(1.0)  # let it start the server, which must go when `view` is stopped
     finally:
         proc.terminate()
-        proc.wait(timeout=30)
+        code = proc.wait(timeout=30)
     assert "no display here" in first[0] and "serving the web viewer instead" in first[0]
     assert first[1].startswith("serving the web viewer on http://localhost:19390/?url=")
+    assert code == 130
+    servers = [p for p in psutil.process_iter(["cmdline"]) if "19391" in (p.info["cmdline"] or [])]
+    assert not servers, "the web viewer outlived `rvdslam view`"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -164,10 +165,31 @@ def main(argv: list[str]) -> int:
         cmd = [exe, *paths]
     if not (args.print or args.verify):
         print("opening " + ", ".join(paths), flush=True)
+    return run_viewer(cmd)
+
+
+def run_viewer(cmd: list[str]) -> int:
+    """Run the viewer until it exits; Ctrl-C or SIGTERM to us stops it too (by its PID), so a
+    stopped `rvdslam view --web` never leaves a server behind."""
+    # its own process group: the `rerun` script starts the viewer binary as a child of its own
+    proc = subprocess.Popen(cmd, env={**os.environ, **VIEWER_ENV}, start_new_session=True)
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
     try:
-        return subprocess.call(cmd, env={**os.environ, **VIEWER_ENV})
+        return proc.wait()
     except KeyboardInterrupt:
+        os.killpg(proc.pid, signal.SIGTERM)  # the group we made for it: script and binary
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
