@@ -24,20 +24,21 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
-import open3d as o3d
 from pydantic import Field, model_validator
-from scipy.spatial.transform import Rotation
 
 from rvdslam.nodes.lib import se3
 from rvdslam.nodes.lib.messages import RGBDFrame, StereoPair
-from rvdslam.nodes.scene.lab import lab_background
 from rvdslam.nodes.scene.motion import Spin, Tumble, check_body
-from rvdslam.nodes.scene.render import Renderer
 from rvdslam.nodes.scene.targets import TARGET_NAMES, target
 from rvdslam.runtime.node import Emitted, Params, Source
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+    from rvdslam.nodes.scene.render import Renderer
 
 
 class Scenario(Source):
@@ -111,6 +112,9 @@ class Scenario(Source):
             return self
 
     def setup(self) -> None:
+        from rvdslam.nodes.scene.lab import lab_background  # Open3D and numba: here, not on load
+        from rvdslam.nodes.scene.render import Renderer
+
         p = self.params
         self.rate_hz = p.rate_hz
         if p.frames is not None:
@@ -147,8 +151,8 @@ class Scenario(Source):
             self.motion = Spin(p.spin_rate_dps, p.start_deg)
         # spin axis: body z up (camera -y), tilted towards the camera, rolled about the view
         body_up = np.stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]], axis=1)
-        tilt = Rotation.from_rotvec([np.deg2rad(p.axis_tilt_deg), 0, 0]).as_matrix()
-        roll = Rotation.from_rotvec([0, 0, np.deg2rad(p.axis_roll_deg)]).as_matrix()
+        tilt = se3.rotation_from_rotvec([np.deg2rad(p.axis_tilt_deg), 0, 0])
+        roll = se3.rotation_from_rotvec([0, 0, np.deg2rad(p.axis_roll_deg)])
         self._base = se3.make(roll @ tilt @ body_up, [0.0, 0.0, p.distance_m])
         self.T_map_body = self.target_pose(0)  # map = camera frame at frame 0, fixed to the body
         self.emitted = 0
@@ -157,6 +161,8 @@ class Scenario(Source):
     def _right_renderer(self) -> Renderer:
         """The stereo pair's right camera: the same lens and light, `stereo_baseline_m` to the
         right (x_right = x_left - b), so the static lab is moved into its frame once."""
+        from rvdslam.nodes.scene.render import Renderer
+
         p = self.params
         self.T_right_left = se3.make(np.eye(3), [-p.stereo_baseline_m, 0.0, 0.0])
         bg = self.background.transformed(self.T_right_left) if self.background else None
@@ -204,6 +210,12 @@ class Scenario(Source):
         """Ground truth T_map_camera of frame `i` (identity at frame 0)."""
         return self.T_map_body @ se3.inv(self.target_pose(i))
 
+    def write_target(self, path: Path) -> None:
+        """Write `target_in_map()` as a mesh file at `path`."""
+        import open3d as o3d
+
+        o3d.io.write_triangle_mesh(str(path), self.target_in_map())
+
     def target_in_map(self) -> o3d.geometry.TriangleMesh:
         """The mock-up in the map frame, with per-part colours (what `target.ply` holds)."""
         return self.target.transformed(self.T_map_body).to_o3d()
@@ -233,7 +245,7 @@ class Scenario(Source):
         if self.params.target_path:  # before the first frame, so evaluators find it at the end
             path = self.ctx.path(self.params.target_path)
             path.parent.mkdir(parents=True, exist_ok=True)
-            o3d.io.write_triangle_mesh(str(path), self.target_in_map())
+            self.write_target(path)
         for i in range(self.n_frames):
             self.emitted = i + 1
             frame = self.frame(i)
@@ -282,7 +294,7 @@ def write_scenario(
         recorder.finish()
     finally:
         recorder.close()
-    o3d.io.write_triangle_mesh(str(out / "target.ply"), source.target_in_map())
+    source.write_target(out / "target.ply")
     meta = {
         "generator": "rvdslam scenario",
         "params": source.params.model_dump(),

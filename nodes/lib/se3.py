@@ -2,8 +2,30 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation as RotationType
+
+
+def _rotation() -> type[RotationType]:
+    """scipy's Rotation, imported on first use: importing scipy.spatial costs about 1 s of
+    CPU (`python -X importtime`), which `rvdslam check`/`nodes` must not pay."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
+
+
+def rotation_from_rotvec(w: np.ndarray | list[float]) -> np.ndarray:
+    """3x3 rotation (or (N,3,3)) from a rotation vector [rad]."""
+    return _rotation().from_rotvec(w).as_matrix()
+
+
+def rotation_from_quat(q: np.ndarray | list[float]) -> np.ndarray:
+    """3x3 rotation (or (N,3,3)) from a quaternion `qx qy qz qw` (normalised)."""
+    return _rotation().from_quat(q).as_matrix()
 
 
 def make(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
@@ -32,7 +54,7 @@ def exp(xi: np.ndarray) -> np.ndarray:
     xi = np.asarray(xi, dtype=float)
     v, w = xi[:3], xi[3:]
     theta = float(np.linalg.norm(w))
-    R = Rotation.from_rotvec(w).as_matrix()
+    R = rotation_from_rotvec(w)
     W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
     if theta < 1e-9:
         V = np.eye(3) + 0.5 * W
@@ -47,7 +69,7 @@ def exp(xi: np.ndarray) -> np.ndarray:
 
 def log(T: np.ndarray) -> np.ndarray:
     """Twist (vx vy vz wx wy wz) of a transform, inverse of `exp`."""
-    w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    w = _rotation().from_matrix(T[:3, :3]).as_rotvec()
     theta = float(np.linalg.norm(w))
     W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
     if theta < 1e-9:
@@ -65,16 +87,16 @@ def rotation_angle(T: np.ndarray) -> float | np.ndarray:
     half the digits.
     """
     R = np.asarray(T, dtype=float)[..., :3, :3]
-    angles = np.linalg.norm(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec(), axis=-1)
+    angles = np.linalg.norm(_rotation().from_matrix(R.reshape(-1, 3, 3)).as_rotvec(), axis=-1)
     return float(angles[0]) if R.ndim == 2 else angles.reshape(R.shape[:-2])
 
 
 def to_tum(T: np.ndarray) -> np.ndarray:
     """`tx ty tz qx qy qz qw` of a transform."""
-    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat()])
+    return np.concatenate([T[:3, 3], _rotation().from_matrix(T[:3, :3]).as_quat()])
 
 
 def from_tum(v: np.ndarray) -> np.ndarray:
     """Transform from `tx ty tz qx qy qz qw` (the quaternion is normalised)."""
     v = np.asarray(v, dtype=float)
-    return make(Rotation.from_quat(v[3:7]).as_matrix(), v[:3])
+    return make(rotation_from_quat(v[3:7]), v[:3])

@@ -14,7 +14,7 @@ from pydantic import Field
 
 from rvdslam.nodes.lib.depth_check import range_warning
 from rvdslam.nodes.lib.messages import Mesh, PointCloud, PosedFrame
-from rvdslam.nodes.lib.tsdf_volume import TsdfVolume, VolumeParams
+from rvdslam.nodes.lib.tsdf_params import VolumeParams
 from rvdslam.runtime.node import Emitted, Processor
 
 
@@ -37,6 +37,8 @@ class Tsdf(Processor):
     params: TsdfParams
 
     def setup(self) -> None:
+        from rvdslam.nodes.lib.tsdf_volume import TsdfVolume  # Open3D: on build, not on load
+
         self.volume = TsdfVolume.from_params(self.params)
         self.frames_skipped = 0
         self.meshes_emitted = 0

@@ -16,8 +16,8 @@ and energy conserved to about 1e-10 over a revolution), read out of its dense ou
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.spatial.transform import Rotation
+
+from rvdslam.nodes.lib.se3 import rotation_from_quat, rotation_from_rotvec
 
 
 def check_body(
@@ -45,7 +45,7 @@ class Spin:
     def rotation(self, t: float) -> np.ndarray:
         """R_inertial_body at `t`: about z by the spin angle (at t = 0 by `start_deg`)."""
         angle = np.deg2rad(self.start_deg + self.rate_dps * t)
-        return Rotation.from_rotvec([0.0, 0.0, angle]).as_matrix()
+        return rotation_from_rotvec([0.0, 0.0, angle])
 
 
 class Tumble:
@@ -59,6 +59,8 @@ class Tumble:
         rate_dps: float,
         duration_s: float,
     ) -> None:
+        from scipy.integrate import solve_ivp  # here: a graph's validation imports no scipy
+
         check_body(inertia, axis)
         self.inertia = np.asarray(inertia, dtype=float)
         axis = np.asarray(axis, dtype=float)
@@ -88,7 +90,7 @@ class Tumble:
     def rotation(self, t: float) -> np.ndarray:
         """R_inertial_body at `t`."""
         q = self._state(t)[:4]
-        return Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+        return rotation_from_quat(q / np.linalg.norm(q))
 
     def omega_body(self, t: float) -> np.ndarray:
         """Angular velocity in the body frame at `t` [rad/s]."""
