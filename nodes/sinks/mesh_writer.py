@@ -8,15 +8,17 @@ point data.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import meshio
 import numpy as np
-import open3d as o3d
 from pydantic import Field
 
 from rvdslam.nodes.lib.messages import Mesh
 from rvdslam.nodes.sinks.latest_file import LatestFileParams, LatestFileWriter
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 OPEN3D_SUFFIXES = (".ply", ".stl", ".obj", ".off", ".gltf", ".glb")
 MESHIO_SUFFIXES = {".vtk": "vtk", ".vtu": "vtu"}
@@ -35,6 +37,8 @@ def writable(a: np.ndarray, dtype: type) -> np.ndarray:
 
 def to_open3d(msg: Mesh) -> o3d.geometry.TriangleMesh:
     """A legacy Open3D mesh of a Mesh message."""
+    import open3d as o3d
+
     mesh = o3d.geometry.TriangleMesh(
         o3d.utility.Vector3dVector(writable(msg.vertices, np.float64)),
         o3d.utility.Vector3iVector(writable(msg.triangles, np.int32)),
@@ -65,6 +69,8 @@ def write_mesh(path: Path, msg: Mesh) -> None:
             file_format=MESHIO_SUFFIXES[suffix],
         )
         return
+    import open3d as o3d  # here: `rvdslam check` loads this module without Open3D
+
     mesh = to_open3d(msg)
     if suffix == ".stl":
         mesh.compute_triangle_normals()
@@ -81,6 +87,8 @@ def read_back_counts(path: Path) -> tuple[int, int]:
         except Exception:  # meshio raises many types; any parse failure is an incomplete file
             return 0, 0
         return len(m.points), sum(len(c.data) for c in m.cells if c.type == "triangle")
+    import open3d as o3d
+
     m = o3d.io.read_triangle_mesh(str(path))
     return len(m.vertices), len(m.triangles)
 

@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import open3d as o3d
 from pydantic import Field
 
 from rvdslam.nodes.lib.messages import PointCloud
@@ -22,6 +21,8 @@ class PointCloudWriterParams(LatestFileParams):
 
 def write_cloud(path: Path, msg: PointCloud) -> None:
     """Write a PointCloud message to `path` in the format its extension names."""
+    import open3d as o3d  # here: `rvdslam check` loads this module without Open3D
+
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(writable(msg.points, np.float64)))
     if msg.colors is not None and len(msg.colors) == len(msg.points):
         pcd.colors = o3d.utility.Vector3dVector(writable(msg.colors, np.float64))
@@ -47,6 +48,8 @@ class PointCloudWriter(LatestFileWriter):
 
     def check(self, path: Path, msg: PointCloud) -> str | None:
         """Read the file back: as many points as sent."""
+        import open3d as o3d
+
         got = len(o3d.io.read_point_cloud(str(path)).points)
         want = len(np.asarray(msg.points).reshape(-1, 3))
         return None if got == want else f"read back {got} of {want} points"

@@ -31,15 +31,6 @@ from pydantic import Field
 
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
-from rvdslam.nodes.trackers.difodo_kernels import (
-    normal_equations,
-    pyramid_down,
-    se3_exp,
-    se3_log,
-    subsample_depth,
-    uncached_kernels,
-    warp_depth,
-)
 
 NOMINAL_FPS = 30.0  # frame rate the paper's noise constants were tuned at [Hz]
 MAX_DEPTH_DIFF = 0.1  # neighbours further than this in depth are not averaged [m]
@@ -173,6 +164,11 @@ class Difodo(Tracker):
     # --- per frame -----------------------------------------------------------------------
     def pyramid(self, frame: RGBDFrame) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """Depth per level (finest first) and (fx, fy, cx, cy) per level."""
+        from rvdslam.nodes.trackers.difodo_kernels import (  # numba: on use
+            pyramid_down,
+            subsample_depth,
+        )
+
         p = self.params
         s = settings_for(p, frame.width)
         depth = np.ascontiguousarray(frame.depth)
@@ -191,6 +187,8 @@ class Difodo(Tracker):
     def _load_kernels(self, depth: np.ndarray) -> None:
         """Compile the kernels (or load them from numba's disk cache) on a tiny image of the
         frame's depth type, saying so when it compiles: about 20 s on the first run only."""
+        from rvdslam.nodes.trackers.difodo_kernels import se3_exp, se3_log, uncached_kernels
+
         missing = uncached_kernels()
         if missing:
             self.ctx.log.info("%s: compiling kernels (first run only)", self.ctx.name)
@@ -215,6 +213,8 @@ class Difodo(Tracker):
         `information` is J^T W J of the finest level (order x y z rx ry rz, per frame), the
         evidence each motion direction had; `pending` the frame's pyramid and prediction.
         """
+        from rvdslam.nodes.trackers.difodo_kernels import se3_log
+
         new, new_k = self.pyramid(frame)
         pending = _Pending((new, new_k), np.zeros(6))
         old, old_k = self._old, self._old_k
@@ -287,6 +287,13 @@ class Difodo(Tracker):
         s: _Settings,
     ) -> _Solution | None:
         """Coarse to fine from the predicted twist `xi_pred`; None if the finest level fails."""
+        from rvdslam.nodes.trackers.difodo_kernels import (
+            normal_equations,
+            se3_exp,
+            se3_log,
+            warp_depth,
+        )
+
         p = self.params
         fps = NOMINAL_FPS
         acc = np.eye(4)

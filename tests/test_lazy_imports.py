@@ -1,0 +1,50 @@
+"""`rvdslam check`, `nodes` and `--help` load no heavy library (issue 18: start-up under 0.5 s).
+
+Open3D, numba and scipy cost about 2 s of CPU to import; validation needs only each node class
+and its Params, so node modules import them where they are used (setup, helpers).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+HEAVY = ("open3d", "numba", "scipy")
+
+# runs the CLI's main in this interpreter, then prints which heavy modules it loaded
+WRAPPER = """
+import sys
+from rvdslam.runtime.cli import main
+try:
+    code = main(sys.argv[1:])
+except SystemExit as e:
+    code = e.code
+print(f"LOADED:{{code or 0}}:" + ",".join(m for m in {heavy!r} if m in sys.modules))
+"""
+
+
+def loaded_by(*argv: str) -> list[str]:
+    """The heavy modules `rvdslam ARGV` imported, run in a fresh interpreter."""
+    out = subprocess.run(
+        [sys.executable, "-c", WRAPPER.format(heavy=HEAVY), *argv],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    line = [x for x in out.stdout.splitlines() if x.startswith("LOADED:")]
+    assert line, f"no report from rvdslam {' '.join(argv)}: {out.stdout[-500:]}{out.stderr[-2000:]}"
+    code, modules = line[-1].removeprefix("LOADED:").split(":")
+    assert code == "0", f"rvdslam {' '.join(argv)} exited {code}: {out.stderr[-2000:]}"
+    return [m for m in modules.split(",") if m]
+
+
+@pytest.mark.parametrize(
+    "argv", [("check", "graphs/default.yaml"), ("--help",)], ids=["check", "help"]
+)
+def test_command_imports_no_heavy_library(argv: tuple[str, ...]) -> None:
+    assert loaded_by(*argv) == []
