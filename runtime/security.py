@@ -48,6 +48,19 @@ def _write_private(path: Path, data: bytes) -> None:
         f.write(data)
 
 
+def _save(key: Any, cert: Any, cert_path: Path, key_path: Path) -> Path:
+    """The key (0600, never overwritten) and the certificate, as PEM."""
+    from cryptography.hazmat.primitives import serialization
+
+    pem = serialization.Encoding.PEM
+    _write_private(
+        key_path,
+        key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()),
+    )
+    cert_path.write_bytes(cert.public_bytes(pem))
+    return cert_path
+
+
 def _name(cn: str) -> Any:
     from cryptography import x509
     from cryptography.x509.oid import NameOID
@@ -58,7 +71,7 @@ def _name(cn: str) -> Any:
 def init_ca(folder: Path) -> Path:
     """A new CA in `folder` (made 0700); refuses to overwrite one."""
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
 
     cert_path, key_path = _paths(folder, "ca")
@@ -78,13 +91,7 @@ def init_ca(folder: Path) -> Path:
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
         .sign(key, hashes.SHA256())
     )
-    pem = serialization.Encoding.PEM
-    _write_private(
-        key_path,
-        key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()),
-    )
-    cert_path.write_bytes(cert.public_bytes(pem))
-    return cert_path
+    return _save(key, cert, cert_path, key_path)
 
 
 def issue(folder: Path, name: str, hosts: Sequence[str] = ()) -> Path:
@@ -132,13 +139,7 @@ def issue(folder: Path, name: str, hosts: Sequence[str] = ()) -> Path:
         )
         .sign(ca_key, hashes.SHA256())
     )
-    pem = serialization.Encoding.PEM
-    _write_private(
-        key_path,
-        key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()),
-    )
-    cert_path.write_bytes(cert.public_bytes(pem))
-    return cert_path
+    return _save(key, cert, cert_path, key_path)
 
 
 def tls_config(folder: Path, name: str) -> dict[str, Any]:

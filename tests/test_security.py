@@ -65,11 +65,9 @@ def _what_reaches(session: zenoh.Session, run: str) -> list[str]:
     return got
 
 
-def test_only_the_graphs_machines_and_operators_get_through(tmp_path: Path, cas) -> None:
-    eps = {m: (_tls(), _tls()) for m in ("chaser", "ground")}
-    g = write_graph(
-        tmp_path,
-        f"""\
+def secure_graph(eps: dict[str, tuple[str, str]]) -> str:
+    """Chaser: camera and a pose per frame; ground (a process group of its own): the writer."""
+    return f"""\
 name: secure
 mode: realtime
 machines:
@@ -82,8 +80,12 @@ nodes:
            inputs: {{frames: {{from: cam/frames, mode: lossless}}}}}}
   traj:  {{type: trajectory_writer, machine: ground, process: writer,
            inputs: {{poses: {{from: relay/poses, mode: lossless, queue: 64}}}}}}
-""",
-    )
+"""
+
+
+def test_only_the_graphs_machines_and_operators_get_through(tmp_path: Path, cas) -> None:
+    eps = {m: (_tls(), _tls()) for m in ("chaser", "ground")}
+    g = write_graph(tmp_path, secure_graph(eps))
     res = rvdslam("check", str(g), "--show-acl", "--machine", "ground", timeout=60)
     acl = json.loads(res.stdout[res.stdout.index("{") :])["ground"]
     assert acl["default_permission"] == "deny"
