@@ -62,10 +62,13 @@ def compression() -> None:
 def radio() -> None:
     try:
         toxiproxy.server_binary()
-        ns = toxiproxy.Namespace()
     except toxiproxy.Unavailable as exc:
         print(f"radio link: skipped ({exc})")
         return
+    try:
+        ns: toxiproxy.Namespace | None = toxiproxy.Namespace()
+    except toxiproxy.Unavailable:
+        ns = None  # all on loopback: the proxy is still the only route
     tp = toxiproxy.Toxiproxy(ns)
     try:
         for mode, count in (("realtime", 150), ("lossless", 60)):
@@ -86,7 +89,8 @@ def radio() -> None:
             )
     finally:
         tp.close()
-        ns.close()
+        if ns is not None:
+            ns.close()
 
 
 def main() -> int:
