@@ -44,7 +44,14 @@ def loaded_by(*argv: str) -> list[str]:
 
 
 @pytest.mark.parametrize(
-    "argv", [("check", "graphs/default.yaml"), ("--help",)], ids=["check", "help"]
+    "argv",
+    [
+        ("check", "graphs/default.yaml"),
+        ("--help",),
+        ("nodes", "pose_graph"),
+        ("nodes", "model_tracker"),
+    ],
+    ids=["check", "help", "nodes-pose_graph", "nodes-model_tracker"],
 )
 def test_command_imports_no_heavy_library(argv: tuple[str, ...]) -> None:
     assert loaded_by(*argv) == []

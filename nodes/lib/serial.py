@@ -15,12 +15,12 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import open3d as o3d
-
 
 @contextmanager
 def open3d_serial() -> Iterator[None]:
     """Limit Open3D to one CPU thread inside the block, restoring the previous limit after."""
+    import open3d as o3d  # here: node modules importing this load without Open3D
+
     previous = o3d.utility.get_max_threads()
     o3d.utility.set_max_threads(1)
     try:

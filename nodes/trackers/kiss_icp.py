@@ -5,10 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from kiss_icp.config import KISSConfig
-from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
 from pydantic import Field
-from scipy.spatial import cKDTree
 
 from rvdslam.nodes.lib import camera, se3
 from rvdslam.nodes.lib.messages import RGBDFrame
@@ -68,6 +65,9 @@ class KissIcp(Tracker):
     Params = KissIcpParams
 
     def setup(self) -> None:
+        from kiss_icp.config import KISSConfig  # kiss_icp and scipy: on build, not on load
+        from kiss_icp.kiss_icp import KissICP as KissIcpPipeline
+
         super().setup()
         p = self.params
         self.config = KISSConfig(
@@ -136,7 +136,7 @@ class KissIcp(Tracker):
         self.consecutive_lost += 1
         if self.consecutive_lost >= self.params.reanchor_after and reg is not None:
             # Lost for good (the map no longer fits): restart the map from this frame.
-            self.pipeline = KissIcpPipeline(self.config)
+            self.pipeline = type(self.pipeline)(self.config)
             self.pipeline.local_map.update(reg.downsampled, np.eye(4))
             self.T_map_kiss = self.T_map_camera.copy()
             self.consecutive_lost = 0
@@ -144,6 +144,8 @@ class KissIcp(Tracker):
 
     def _inlier_fraction(self, points_map: np.ndarray, radius: float) -> float:
         """Fraction of points with a local-map point within `radius` (a cheap fit figure)."""
+        from scipy.spatial import cKDTree
+
         tree = cKDTree(self.pipeline.local_map.point_cloud())
         dist, _ = tree.query(points_map, k=1, distance_upper_bound=radius)
         return float(np.mean(np.isfinite(dist)))

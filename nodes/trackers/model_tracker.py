@@ -27,23 +27,23 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import cv2
 import numpy as np
-import open3d as o3d
-import open3d.core as o3c
 from pydantic import Field
 
 from rvdslam.nodes.lib import camera
 from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.lib.serial import open3d_serial
-from rvdslam.nodes.lib.tsdf_volume import Intrinsics, Raycast, TsdfVolume, VolumeParams
+from rvdslam.nodes.lib.tsdf_params import VolumeParams
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
 from rvdslam.nodes.trackers.difodo import Difodo
 from rvdslam.runtime.node import Emitted
 
-_odometry = o3d.t.pipelines.odometry
+if TYPE_CHECKING:
+    from rvdslam.nodes.lib.tsdf_volume import Intrinsics, Raycast
+
 RAYCAST_STEP = 8  # Open3D's ray caster needs image sizes in multiples of this [px]
 
 
@@ -158,6 +158,10 @@ class ModelTracker(Tracker):
     params: ModelTrackerParams
 
     def setup(self) -> None:
+        from open3d.t.pipelines import odometry as _odometry  # Open3D: on build, not on load
+
+        from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
+
         super().setup()
         p = self.params
         self.volume = TsdfVolume.from_params(p)
@@ -242,6 +246,9 @@ class ModelTracker(Tracker):
     def _icp(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window) -> Motion:
         """T_pred_curr by projective point-to-plane ICP of the frame (source) onto the raycast
         (target: vertex and normal maps of the smoothed model depth), coarse to fine."""
+        import open3d.core as o3c
+        from open3d.t.pipelines import odometry as _odometry
+
         p = self.params
         z = depth.astype(np.float32) * np.float32(1.0 / frame.depth_scale)
         z[(z <= 0) | (z > p.depth_max)] = np.nan

@@ -40,20 +40,26 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import open3d as o3d
 from pydantic import Field
-from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from rvdslam.nodes.lib import degeneracy, se3
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.lib.serial import open3d_serial
 from rvdslam.runtime.node import Emitted, Params, Processor
 
-_reg = o3d.pipelines.registration
+if TYPE_CHECKING:
+    import open3d as o3d
+
+
+def _reg() -> Any:
+    """Open3D's registration module, imported on first use: `rvdslam check` and `rvdslam
+    nodes` load this module without Open3D (about 1 s of CPU to import)."""
+    import open3d as o3d
+
+    return o3d.pipelines.registration
 
 
 class PoseGraphParams(Params):
@@ -211,6 +217,8 @@ def backproject(frame: RGBDFrame, stride: int, depth_max: float) -> np.ndarray:
 
 def keyframe_cloud(frame: RGBDFrame, p: PoseGraphParams) -> o3d.geometry.PointCloud:
     """The key frame's down-sampled cloud with normals facing the camera."""
+    import open3d as o3d
+
     pcd = o3d.geometry.PointCloud(
         o3d.utility.Vector3dVector(backproject(frame, p.pixel_stride, p.depth_max))
     )
@@ -248,6 +256,8 @@ def edge_information(
     (so its scale stays Open3D's); a floor of 1e-6 of the largest eigenvalue keeps it
     invertible.
     """
+    from scipy.spatial import cKDTree
+
     q = np.asarray(source.points) @ T[:3, :3].T + T[:3, 3]
     dist, idx = cKDTree(np.asarray(target.points)).query(q, k=1, distance_upper_bound=max_dist)
     hit = np.isfinite(dist)
@@ -288,7 +298,7 @@ class PoseGraph(Processor):
     params: PoseGraphParams
 
     def setup(self) -> None:
-        self.graph = _reg.PoseGraph()
+        self.graph = _reg().PoseGraph()
         self.keyframes: list[KeyFrame] = []
         self.history: list[FrameRecord] = []
         self.frames_refined = 0
@@ -378,11 +388,11 @@ class PoseGraph(Processor):
         kf = KeyFrame(index, msg.seq, msg.stamp, msg.gt_pose, T_odom, cloud, travel)
         self._key_image = frame
         if index == 0:
-            self.graph.nodes.append(_reg.PoseGraphNode(T_odom.copy()))
+            self.graph.nodes.append(_reg().PoseGraphNode(T_odom.copy()))
         else:
             prev = self.keyframes[-1]
             T_prev_kf = self._edge(kf, prev)
-            self.graph.nodes.append(_reg.PoseGraphNode(self.node_pose(prev.index) @ T_prev_kf))
+            self.graph.nodes.append(_reg().PoseGraphNode(self.node_pose(prev.index) @ T_prev_kf))
             for older in self.keyframes[-1 - p.local_edges : -1]:
                 self._local_edge(kf, older)
         self.keyframes.append(kf)
@@ -414,7 +424,9 @@ class PoseGraph(Processor):
             else:
                 self.edges_kept_tracker += 1
         info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
-        self.graph.edges.append(_reg.PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False))
+        self.graph.edges.append(
+            _reg().PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False)
+        )
         return T
 
     def _local_edge(self, kf: KeyFrame, older: KeyFrame) -> None:
@@ -426,7 +438,7 @@ class PoseGraph(Processor):
                 kf.cloud, older.cloud, self.params.edge_max_dist[-1], check.T_target_source
             )
             self.graph.edges.append(
-                _reg.PoseGraphEdge(
+                _reg().PoseGraphEdge(
                     kf.index, older.index, check.T_target_source, info, uncertain=True
                 )
             )
@@ -447,13 +459,13 @@ class PoseGraph(Processor):
         r = None
         with open3d_serial():  # repeatable sums
             for d in distances:
-                r = _reg.registration_icp(
+                r = _reg().registration_icp(
                     source.cloud,
                     target.cloud,
                     d,
                     T,
-                    _reg.TransformationEstimationPointToPlane(),
-                    _reg.ICPConvergenceCriteria(max_iteration=30),
+                    _reg().TransformationEstimationPointToPlane(),
+                    _reg().ICPConvergenceCriteria(max_iteration=30),
                 )
                 T = np.array(r.transformation)
         assert r is not None
@@ -470,16 +482,18 @@ class PoseGraph(Processor):
 
     def align_frame(self, frame: RGBDFrame, kf: KeyFrame, guess: np.ndarray) -> LoopCheck:
         """One-scale point-to-plane ICP of a frame's sparse points onto its key frame's cloud."""
+        import open3d as o3d
+
         p = self.params
         pts = backproject(frame, 2 * p.pixel_stride, p.depth_max)
         source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        r = _reg.registration_icp(
+        r = _reg().registration_icp(
             source,
             kf.cloud,
             p.edge_max_dist[-1],
             guess,
-            _reg.TransformationEstimationPointToPlane(),
-            _reg.ICPConvergenceCriteria(max_iteration=15),
+            _reg().TransformationEstimationPointToPlane(),
+            _reg().ICPConvergenceCriteria(max_iteration=15),
         )
         T = np.array(r.transformation)
         dm, dd = correction(guess, T)
@@ -530,7 +544,7 @@ class PoseGraph(Processor):
                 kf.cloud, other.cloud, self.params.loop_max_dist[-1], check.T_target_source
             )
             self.graph.edges.append(
-                _reg.PoseGraphEdge(
+                _reg().PoseGraphEdge(
                     kf.index, other.index, check.T_target_source, info, uncertain=True
                 )
             )
@@ -600,7 +614,7 @@ class PoseGraph(Processor):
         pivot = se3.make(t=c.pivot)
         worst = 0.0
         for rotvec in starts:
-            turn = pivot @ se3.make(Rotation.from_rotvec(rotvec).as_matrix()) @ se3.inv(pivot)
+            turn = pivot @ se3.make(se3.rotation_from_rotvec(rotvec)) @ se3.inv(pivot)
             alt = self.align(kf, other, turn @ guess, self.params.loop_max_dist, (np.inf, np.inf))
             if alt.fitness >= 0.95 * check.fitness and alt.rmse <= 1.05 * check.rmse:
                 worst = max(worst, correction(check.T_target_source, alt.T_target_source)[1])
@@ -638,19 +652,21 @@ class PoseGraph(Processor):
 
     def _optimise(self) -> None:
         """Levenberg-Marquardt with line-process pruning; counts loops the optimiser dropped."""
+        import open3d as o3d
+
         t0 = time.perf_counter()
         p = self.params
-        option = _reg.GlobalOptimizationOption(
+        option = _reg().GlobalOptimizationOption(
             max_correspondence_distance=self.params.loop_max_dist[-1],
             edge_prune_threshold=p.edge_prune_threshold,
             preference_loop_closure=p.preference_loop_closure,
             reference_node=0,
         )
-        criteria = _reg.GlobalOptimizationConvergenceCriteria()
+        criteria = _reg().GlobalOptimizationConvergenceCriteria()
         criteria.max_iteration = p.max_iterations
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            _reg.global_optimization(
-                self.graph, _reg.GlobalOptimizationLevenbergMarquardt(), criteria, option
+            _reg().global_optimization(
+                self.graph, _reg().GlobalOptimizationLevenbergMarquardt(), criteria, option
             )
         kept = {(e.source_node_id, e.target_node_id) for e in self.graph.edges}
         pruned = [lp for lp in self.loops if lp not in kept]

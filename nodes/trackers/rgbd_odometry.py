@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, NamedTuple
+from typing import TYPE_CHECKING, Annotated, Literal, NamedTuple
 
 import cv2
 import numpy as np
-import open3d as o3d
 from pydantic import Field
 
 from rvdslam.nodes.lib import se3
@@ -14,7 +13,8 @@ from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.lib.serial import open3d_serial
 from rvdslam.nodes.trackers.base import Motion, Tracker, TrackerParams
 
-_odometry = o3d.t.pipelines.odometry
+if TYPE_CHECKING:
+    import open3d as o3d
 
 
 class RgbdOdometryParams(TrackerParams):
@@ -80,6 +80,8 @@ class RgbdOdometry(Tracker):
     Params = RgbdOdometryParams
 
     def setup(self) -> None:
+        from open3d.t.pipelines import odometry as _odometry  # Open3D: on build, not on load
+
         super().setup()
         p = self.params
         self.criteria = [_odometry.OdometryConvergenceCriteria(n) for n in p.iterations]
@@ -97,6 +99,9 @@ class RgbdOdometry(Tracker):
         self._warned_no_color = False
 
     def estimate(self, frame: RGBDFrame) -> Motion:
+        import open3d as o3d
+        from open3d.t.pipelines import odometry as _odometry
+
         if np.count_nonzero(frame.depth) < self.params.min_valid_fraction * frame.depth.size:
             return Motion(None, quality=0.0)
         image = self._rgbd(frame)
@@ -167,6 +172,8 @@ class RgbdOdometry(Tracker):
     def _rgbd(self, frame: RGBDFrame) -> o3d.t.geometry.RGBDImage:
         """Open3D images of the frame, copied (Open3D would share the message's buffers,
         which the bus may recycle while this frame is still the reference)."""
+        import open3d as o3d
+
         depth = np.array(frame.depth, dtype=np.uint16, order="C", copy=True)
         if frame.color is None:
             color = np.zeros((*frame.depth.shape, 3), np.uint8)
