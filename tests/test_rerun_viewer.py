@@ -13,7 +13,7 @@ import pytest
 import rerun as rr
 from pydantic import ValidationError
 
-from rvdslam.nodes.lib import tum
+from rvdslam.nodes.lib import se3, tum
 from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
 from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
 from rvdslam.runtime.messages import Status
@@ -111,9 +111,9 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
         "/input/color": N,
         "/input/depth": N,
         "/world/camera": N,  # estimated pose
-        "/world/trajectory": N,
+        "/world/trajectory/0": N,  # one piece: N < trajectory_chunk
         "/world/ground_truth": N,  # once per frame although frames and poses both carry it
-        "/world/ground_truth_trajectory": N,
+        "/world/ground_truth_trajectory/0": N,
         "/plots/tracking/ok": N,
         "/plots/rate_hz/tracker": N,
         "/plots/drops/tracker": N,
@@ -152,7 +152,7 @@ def test_logged_values_survive(tmp_path: Path) -> None:
     _, gt = tum.read_trajectory(DATA / "groundtruth.txt")
     t = np.array(cam.column("Transform3D:translation")[last].as_py()).reshape(-1)
     np.testing.assert_allclose(t, gt[N - 1][:3, 3], atol=1e-5)  # float32 in the file
-    strip = by_entity["/world/trajectory"][0]
+    strip = by_entity["/world/trajectory/0"][0]
     lens = [len(s[0]) for s in strip.column("LineStrips3D:strips").to_pylist()]
     assert sorted(lens) == list(range(1, N + 1))  # the trajectory grows by one per pose
 
@@ -247,7 +247,7 @@ def test_reset_clears_the_trajectory(tmp_path: Path) -> None:
         batch = chunk.to_record_batch()
         if chunk.entity_path == "/world/trajectory" and "Clear:is_recursive" in batch.schema.names:
             clears += chunk.num_rows
-        elif chunk.entity_path == "/world/trajectory":
+        elif chunk.entity_path == "/world/trajectory/0":
             col = batch.column("LineStrips3D:strips").to_pylist()
             lengths += [len(s[0]) for s in col if s]
     assert sorted(lengths) == [1, 1, 2, 3]  # after the reset the strip starts again
@@ -307,3 +307,30 @@ def test_blueprint_in_the_file_lays_out_the_views(tmp_path: Path) -> None:
 def test_unknown_mode_is_rejected() -> None:
     with pytest.raises(ValidationError, match="mode"):
         RerunViewer(mode="window")
+
+
+def test_trajectory_is_logged_in_bounded_pieces(tmp_path: Path) -> None:
+    """Each pose logs at most `trajectory_chunk` points (not the whole trajectory), and the
+    pieces' last states join into the whole path, in order."""
+    n, chunk = 95, 20
+    node = RerunViewer(context=NodeContext(out_dir=tmp_path), trajectory_chunk=chunk)
+    xs = np.linspace(0.0, 1.0, n)
+    for k in range(n):
+        node.process("poses", Pose(seq=k, stamp=k / 30, T=se3.make(t=[xs[k], 0.0, 0.0])))
+    node.finish()
+    node.close()
+    store = rr.chunk.RrdReader(tmp_path / "viewer.rrd").stream().collect()
+    pieces: dict[str, list[list]] = {}
+    for c in store.stream():
+        if c.entity_path.startswith("/world/trajectory/") and not c.is_static:
+            batch = c.to_record_batch()
+            order = np.argsort(batch.column("frame").to_numpy())
+            strips = batch.column("LineStrips3D:strips").to_pylist()
+            pieces.setdefault(c.entity_path, []).extend(strips[i][0] for i in order)
+    logged = [len(s) for rows in pieces.values() for s in rows]
+    assert len(logged) == n and max(logged) <= chunk  # bounded per pose
+    assert sum(logged) < n * (chunk + 1) // 2 + n  # linear in n (it was n (n + 1) / 2)
+    joined = [p[0] for k in range(len(pieces)) for p in pieces[f"/world/trajectory/{k}"][-1]]
+    # consecutive pieces share their joint: drop the repeats to get the path once
+    path = [x for i, x in enumerate(joined) if i == 0 or x != joined[i - 1]]
+    np.testing.assert_allclose(path, xs, atol=1e-6)

@@ -66,7 +66,38 @@ class RerunViewerParams(Params):
     )
     frustum_m: float = Field(0.1, gt=0, description="depth of the drawn camera frustum [m]")
     axis_m: float = Field(0.1, gt=0, description="length of the drawn pose axes [m]")
+    trajectory_chunk: int = Field(
+        100, ge=2, description="points per logged piece of a trajectory (see Strip) [poses]"
+    )
     application_id: str = Field("rvdslam", description="Rerun application id [-]")
+
+
+class Strip:
+    """A trajectory logged piece by piece, so a pose costs O(`chunk`), not O(trajectory).
+
+    Re-logging the whole strip with each pose was quadratic over a run. Here each piece is
+    its own child entity (`path/0`, `path/1`, ...) holding at most `chunk` points: a new pose
+    re-logs only the open piece, and a full piece stays as it was while the next one starts
+    at its last point, so the line is unbroken and, scrubbing back, shows the path so far.
+    """
+
+    def __init__(self, path: str, chunk: int, color: list[int], radius: float) -> None:
+        self.path, self.chunk, self.color, self.radius = path, chunk, color, radius
+        self.points: list[np.ndarray] = []
+        self.piece = 0
+
+    def add(self, rec: Any, rr: Any, point: np.ndarray) -> None:
+        """Append `point` and log the open piece."""
+        self.points.append(np.asarray(point, dtype=float).copy())
+        strip = rr.LineStrips3D([np.array(self.points)], colors=[self.color], radii=self.radius)
+        rec.log(f"{self.path}/{self.piece}", strip)
+        if len(self.points) >= self.chunk:
+            self.piece += 1
+            self.points = [self.points[-1]]
+
+    def clear(self) -> None:
+        """Start again at piece 0 (the caller clears the entities)."""
+        self.points, self.piece = [], 0
 
 
 class RerunViewer(Sink):
@@ -91,8 +122,9 @@ class RerunViewer(Sink):
 
         self.rr = rr
         self.counts = {"frames": 0, "images": 0, "poses": 0, "gt_poses": 0, "meshes": 0}
-        self.positions: list[np.ndarray] = []
-        self.gt_positions: list[np.ndarray] = []
+        chunk = self.params.trajectory_chunk
+        self.trajectory = Strip(TRAJECTORY, chunk, [255, 140, 0], LINE)
+        self.gt_trajectory = Strip(GT_TRAJECTORY, chunk, [0, 200, 80], GT_LINE)
         self.last_gt_seq: int | None = None
         self._last_image = -float("inf")
         self.now: tuple[int, float] = (0, 0.0)  # (seq, stamp) of the newest data message
@@ -204,9 +236,7 @@ class RerunViewer(Sink):
             rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
             rr.TransformAxes3D(self.params.axis_m),
         )
-        self.positions.append(T[:3, 3].copy())
-        strip = rr.LineStrips3D([np.array(self.positions)], colors=[255, 140, 0], radii=LINE)
-        self.rec.log(TRAJECTORY, strip)
+        self.trajectory.add(self.rec, rr, T[:3, 3])
         self.rec.log(f"{TRACKING}/ok", rr.Scalars(float(m.tracking_ok)))
         if np.isfinite(m.quality):
             self.rec.log(f"{TRACKING}/quality", rr.Scalars(float(m.quality)))
@@ -227,9 +257,7 @@ class RerunViewer(Sink):
             rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
             rr.TransformAxes3D(self.params.axis_m),
         )
-        self.gt_positions.append(T[:3, 3].copy())
-        strip = np.array(self.gt_positions)
-        self.rec.log(GT_TRAJECTORY, rr.LineStrips3D([strip], colors=[0, 200, 80], radii=GT_LINE))
+        self.gt_trajectory.add(self.rec, rr, T[:3, 3])
 
     def _mesh(self, m: Mesh) -> None:
         rr = self.rr
@@ -265,14 +293,15 @@ class RerunViewer(Sink):
 
     def reset(self) -> None:
         """Forget the trajectories and the mesh; the recording itself goes on."""
-        self.positions.clear()
-        self.gt_positions.clear()
+        self.trajectory.clear()
+        self.gt_trajectory.clear()
         self.last_gt_seq = None
         self.now = (0, 0.0)
         if self._rec is None:
             return
-        for path in (TRAJECTORY, GT_TRAJECTORY, MESH):
-            self.rec.log(path, self.rr.Clear(recursive=False))
+        for path in (TRAJECTORY, GT_TRAJECTORY):  # every piece
+            self.rec.log(path, self.rr.Clear(recursive=True))
+        self.rec.log(MESH, self.rr.Clear(recursive=False))
 
     # --- end ---------------------------------------------------------------------------------
     def _flush(self) -> None:
