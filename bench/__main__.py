@@ -26,6 +26,7 @@ SUITE = [  # (script, what it measures, issue)
     ("model_tracker", "frame-to-model tracking against Open3D's dense SLAM", "model tracking"),
     ("pose_graph", "drift with and without loop closure", "drift reduction"),
     ("targets", "every tracker +- pose graph on every library target", "generalisation"),
+    ("startup", "check/nodes/--help, a short DIFODO run and peak RSS, before/after", "start-up"),
     ("sweep", "an 8-point sweep with --jobs 1, --jobs 2 and on a 2-worker Dask cluster", "sweeps"),
     ("link", "bytes/s per link with and without compression; a radio link", "chaser-ground link"),
 ]

@@ -1,0 +1,143 @@
+"""Start-up and memory (issue 18, point 4): the light commands, a short DIFODO run, peak RSS.
+
+Each command runs in a fresh small parent process that reads its wall time, CPU time and
+peak RSS (`resource.getrusage(RUSAGE_CHILDREN)`), so nothing of this process is counted.
+"Before" is the tree at `--before` (default: the commit before the lazy imports), exported
+with `git archive` and put first on PYTHONPATH, so both run in this venv on the same machine,
+in one run: ratios are before / after. `check` also prints its largest import
+(`python -X importtime`). The DIFODO figure is the second run of a 3-frame graph (numba's
+disk cache warm, in each tree), start to exit.
+
+    python -m bench.startup [--before REV] [--repeat N] [--no-rss]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from bench.figures import REPO, figure
+
+BEFORE = "fef2267^"  # main just before "Lazy heavy imports, part 1"
+CLI = [sys.executable, "-m", "rvdslam.runtime.cli"]
+# a small parent: runs argv, prints wall [s], CPU [s] and peak RSS [MB] of it as JSON
+PARENT = """
+import json, resource, subprocess, sys, time
+t = time.perf_counter()
+code = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+wall = time.perf_counter() - t
+r = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"code": code, "wall": wall, "cpu": r.ru_utime + r.ru_stime,
+                  "rss_mb": r.ru_maxrss / 1024}))
+"""
+DIFODO_GRAPH = """name: startup-difodo
+nodes:
+  camera: {type: scenario, params: {frames: 3, background: false}}
+  tracker: {type: difodo, inputs: {frames: camera/frames}}
+  traj: {type: trajectory_writer, inputs: {poses: tracker/poses}}
+"""
+
+
+def measure(argv: list[str], env: dict[str, str]) -> dict[str, float]:
+    """Wall, CPU and peak RSS of `argv` run from a fresh parent; exit code checked."""
+    out = subprocess.run(
+        [sys.executable, "-c", PARENT, *argv], env=env, capture_output=True, text=True, check=True
+    )
+    m = json.loads(out.stdout.strip().splitlines()[-1])
+    if m["code"] != 0:
+        raise SystemExit(f"{' '.join(argv)} exited {m['code']}")
+    return m
+
+
+def median(argv: list[str], env: dict[str, str], repeat: int) -> dict[str, float]:
+    """Per key, the median over `repeat` runs."""
+    runs = [measure(argv, env) for _ in range(repeat)]
+    return {k: statistics.median(r[k] for r in runs) for k in ("wall", "cpu", "rss_mb")}
+
+
+def largest_import(env: dict[str, str]) -> tuple[str, float]:
+    """The top-level import of `rvdslam check graphs/default.yaml` that took longest [s]."""
+    cmd = [sys.executable, "-X", "importtime", "-m", "rvdslam.runtime.cli", "check"]
+    err = subprocess.run(
+        [*cmd, str(REPO / "graphs/default.yaml")], env=env, capture_output=True, text=True
+    ).stderr
+    best = ("", 0.0)
+    for line in err.splitlines():
+        parts = line.removeprefix("import time:").split("|")
+        if len(parts) == 3 and parts[1].strip().isdigit() and not parts[2].startswith("  "):
+            best = max(best, (parts[2].strip(), int(parts[1]) / 1e6), key=lambda b: b[1])
+    return best
+
+
+def trees(before: str, tmp: Path) -> dict[str, dict[str, str]]:
+    """Environments running this tree ('after') and the exported `before` tree."""
+    old = tmp / "before" / "rvdslam"
+    old.mkdir(parents=True)
+    archive = subprocess.run(["git", "archive", before], cwd=REPO, capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
+    base = dict(os.environ)
+    return {"after": base, "before": {**base, "PYTHONPATH": str(old.parent)}}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before", default=BEFORE, help=f"git revision to compare (default {BEFORE})")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per figure, median (default 3)")
+    ap.add_argument("--no-rss", action="store_true", help="skip the main job's peak RSS (~30 s)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        envs = trees(args.before, tmp)
+        graph = tmp / "difodo.yaml"
+        graph.write_text(DIFODO_GRAPH)
+        commands = {
+            "--help": ["--help"],
+            "nodes": ["nodes"],
+            "check": ["check", str(REPO / "graphs/default.yaml")],
+            "difodo 3 frames, 2nd run": ["run", str(graph), "--out", str(tmp / "run")],
+        }
+        for name, argv in commands.items():
+            got = {}
+            for tree, env in envs.items():
+                if name.startswith("difodo"):
+                    measure([*CLI, *argv], env)  # first run: numba compiles or loads its cache
+                got[tree] = median([*CLI, *argv], env, args.repeat)
+            for key, unit in (("wall", "s"), ("cpu", "s")):
+                a, b = got["after"][key], got["before"][key]
+                figure(
+                    f"{name}: {key}",
+                    a,
+                    unit,
+                    b / a,
+                    "before",
+                    "< 0.5 s wall"
+                    if key == "wall" and name in ("--help", "nodes", "check")
+                    else None,
+                )
+        for tree, env in envs.items():
+            module, seconds = largest_import(env)
+            figure(f"check, largest import ({tree}): {module}", seconds, "s")
+        if not args.no_rss:
+            job = [*CLI, "run", "default", "--set", "camera.duration_deg=20"]
+            rss = {
+                t: measure([*job, "--out", str(tmp / t)], env)["rss_mb"] for t, env in envs.items()
+            }
+            figure(
+                "main job (20 deg) peak RSS",
+                rss["after"],
+                "MB",
+                rss["before"] / rss["after"],
+                "before",
+                "<= 600 MB",
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
