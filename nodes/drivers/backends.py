@@ -66,16 +66,15 @@ def message(name: str, reason: str) -> str:
 def require(name: str) -> ModuleType:
     """Import backend `name`'s module (and load its library) or raise `BackendMissing`."""
     b = BACKENDS[name]
-    try:
-        module = importlib.import_module(b.module)
-    except ImportError as exc:
-        raise BackendMissing(message(name, f"cannot import {b.module}: {exc}")) from None
-    if b.library is not None:
+    if b.library is not None:  # first: a missing SDK is found without importing Open3D (1 s)
         try:
             ctypes.CDLL(b.library)
         except OSError as exc:
             raise BackendMissing(message(name, f"cannot load {b.library}: {exc}")) from None
-    return module
+    try:
+        return importlib.import_module(b.module)
+    except ImportError as exc:
+        raise BackendMissing(message(name, f"cannot import {b.module}: {exc}")) from None
 
 
 def missing() -> dict[str, str]:
