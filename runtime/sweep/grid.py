@@ -264,8 +264,8 @@ class Sweep:
         """Lines after the table (a search adds its best params)."""
         return []
 
-    def write_results(self) -> list[dict[str, Any]]:
-        """Write results.csv, results.md and the plots; returns the rows."""
+    def write_results(self, plots: bool = True) -> list[dict[str, Any]]:
+        """Write results.csv, results.md and (with `plots`) the plots; returns the rows."""
         from rvdslam.runtime.sweep.report import write_results
 
-        return write_results(self)
+        return write_results(self, plots)

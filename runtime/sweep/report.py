@@ -87,14 +87,14 @@ def write_csv(sweep: Sweep, rows: list[dict[str, Any]]) -> None:
             w.writerow({k: "" if r.get(k) is None else r.get(k) for k in cols})
 
 
-def write_results(sweep: Sweep) -> list[dict[str, Any]]:
-    """Write results.csv, results.md and the plots; returns the rows."""
+def write_results(sweep: Sweep, plots: bool = True) -> list[dict[str, Any]]:
+    """Write results.csv, results.md and (with `plots`) the plots; returns the rows."""
     table = rows(sweep)
     sweep.out.mkdir(parents=True, exist_ok=True)
     write_csv(sweep, table)
     chosen = chosen_metrics(sweep, table)
     (sweep.out / "results.md").write_text(markdown(sweep, table, chosen))
-    if sweep.metrics or any(r["_declared"] for r in table):  # not for the fallback rates
+    if plots and (sweep.metrics or any(r["_declared"] for r in table)):  # not the fallback
         sweep.plots(table, chosen)
     return table
 

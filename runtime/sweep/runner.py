@@ -113,7 +113,10 @@ def run_sweep(
             counts["ok" if record["status"] == "completed" else "failed"] += 1
             bar.set_postfix(counts)
             bar.update()
-            sweep.write_results()
+            # tables now, figures at the end: redrawing an evaluator's 12 plots after every point
+            # kept the loop busy 2.6 s a point outside the points (bench/sweep, --jobs 1: 76.6 s
+            # for 8 points of 7.0 s); without, 0.5 s (29.8 s for 8 of 3.2 s)
+            sweep.write_results(plots=False)
 
     jobs = ((job_for(sweep, p, fetch_outputs), sweep.point_dir(p)) for p in todo)
     try:

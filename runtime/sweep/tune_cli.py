@@ -47,7 +47,7 @@ def run_tune(tune: Tune, executor: Any, progress: bool = True, force: bool = Fal
                 trial, state=fail
             )
             bar.update()
-        tune.write_results()
+        tune.write_results(plots=False)  # tables now, figures at the end
 
     first = [] if tune.state(base) == "completed" else [(job_for(tune, base), tune.point_dir(base))]
     try:
