@@ -62,10 +62,16 @@ def _stop(proc: subprocess.Popen) -> int:
 
 
 def run_process(
-    cmd: list[str], log: Path, timeout_s: float | None, cancelled: Callable[[], bool], cwd: str
+    cmd: list[str],
+    log: Path,
+    timeout_s: float | None,
+    cancelled: Callable[[], bool],
+    cwd: str,
+    unset: tuple[str, ...] = (),
 ) -> tuple[int, str | None]:
-    """Run `cmd` with its output in `log`; (exit code, `timeout`/`interrupted` or None)."""
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    """Run `cmd` with its output in `log` and `unset` removed from its environment;
+    (exit code, `timeout`/`interrupted` or None)."""
+    env = {k: v for k, v in os.environ.items() if k not in unset} | {"RERUN_ANALYTICS": "0"}
     deadline = time.monotonic() + timeout_s if timeout_s else None
     with open(log, "w") as f:
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=cwd)
@@ -84,7 +90,13 @@ def run_process(
             raise
 
 
-def run_in(job: PointJob, out: Path, cancelled: Callable[[], bool], python: str) -> dict[str, Any]:
+def run_in(
+    job: PointJob,
+    out: Path,
+    cancelled: Callable[[], bool],
+    python: str,
+    unset: tuple[str, ...] = (),
+) -> dict[str, Any]:
     """Run `job` into an empty folder `out`; returns (and writes) its `point.json` record."""
     if out.exists():
         shutil.rmtree(out)
@@ -103,7 +115,7 @@ def run_in(job: PointJob, out: Path, cancelled: Callable[[], bool], python: str)
     }
     write_json(out / "point.json", record)
     t0 = time.monotonic()
-    code, status = run_process(cmd, out / "output.log", job.timeout_s, cancelled, cwd)
+    code, status = run_process(cmd, out / "output.log", job.timeout_s, cancelled, cwd, unset)
     summary = read_json(out / "summary.json")
     status = status or (summary or {}).get("status") or "crashed"
     record.update(exit_code=code, status=status, wall_s=round(time.monotonic() - t0, 3))

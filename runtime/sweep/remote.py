@@ -31,7 +31,7 @@ def run_on_worker(job: PointJob, cancel_event: str) -> dict[str, Any]:
     event = Event(cancel_event)
     with tempfile.TemporaryDirectory(prefix="rvdslam-point-") as tmp:
         out = Path(tmp) / "run"
-        record = run_in(job, out, event.is_set, sys.executable)
+        record = run_in(job, out, event.is_set, sys.executable, nanny_thread_limits())
         files, left = pack(out, job.fetch_outputs)
     record["worker"] = where
     if left:
@@ -39,6 +39,16 @@ def run_on_worker(job: PointJob, cancel_event: str) -> dict[str, Any]:
     if record.get("cause"):
         record["cause"] = f"{where}: {record['cause']}"
     return {"record": record, "files": files}
+
+
+def nanny_thread_limits() -> tuple[str, ...]:
+    """The thread limits a Dask nanny sets for its worker (OMP/MKL/OPENBLAS_NUM_THREADS=1), to
+    be lifted for a point: a process of its own, run as `--jobs` runs it. With them a point of
+    bench/sweep took 8.8 s under Dask against 5.9 s under --jobs 2; without, 6.8 s and 6.9 s."""
+    import dask
+
+    environ = dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {}
+    return tuple(k for k in environ if k.endswith("_NUM_THREADS"))
 
 
 def pack(folder: Path, everything: bool) -> tuple[dict[str, bytes], list[str]]:
