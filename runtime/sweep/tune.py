@@ -79,7 +79,7 @@ class Tune(Sweep):
             timeout_s=timeout_s,
             source="command line",
         )
-        self.study = None
+        self.study: Any = None  # an optuna.Study once open_study() ran
 
     show_point = True  # rows are trials: name them
 
@@ -100,7 +100,7 @@ class Tune(Sweep):
         self.study = optuna.create_study(
             storage=f"sqlite:///{(self.out / DB).resolve()}",
             study_name=self.name,
-            direction=self.direction,
+            direction="maximize" if self.direction == "maximize" else "minimize",
             sampler=sampler,
             load_if_exists=True,
         )
@@ -151,7 +151,7 @@ class Tune(Sweep):
         """The graph as it is, its values read from the resolved graph."""
         point = Point({}, "defaults", list(self.overrides))
         self.resolve(point)
-        nodes = point.resolved["nodes"]
+        nodes = (point.resolved or {})["nodes"]
         point.values = {
             k: nodes[k.partition(".")[0]]["params"].get(k.partition(".")[2]) for k in self.space
         }
@@ -161,7 +161,7 @@ class Tune(Sweep):
         return self.make_point(dict(trial.params), f"trial-{trial.number:04d}")
 
     def points(self) -> list[Point]:
-        trials = self.finished() if self.study is not None else []
+        trials: list[Any] = self.finished() if self.study is not None else []
         if self._points is None or len(self._points) != len(trials) + 1:
             self._points = [self.baseline(), *(self.trial_point(t) for t in trials)]
         return self._points

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from typing import Any
+from typing import Any, TypeGuard
 
 import yaml
 
@@ -46,7 +46,7 @@ def parse_values(raw: str) -> list[Any]:
     return values
 
 
-def numeric(v: Any) -> bool:
+def numeric(v: Any) -> TypeGuard[int | float]:
     """A real number (bools are not)."""
     return isinstance(v, int | float) and not isinstance(v, bool)
 
