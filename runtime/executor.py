@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import signal
 import subprocess
 import sys
@@ -29,6 +28,7 @@ import zenoh
 from rvdslam.runtime import active, control, keys, telemetry
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from rvdslam.runtime.files import write_text_atomic
 from rvdslam.runtime.fingerprint import differences, fingerprint
 from rvdslam.runtime.graph import TELEMETRY, Graph, NodeSpec
 from rvdslam.runtime.lifecycle import NodeRunner, State
@@ -542,7 +542,8 @@ class Executor:
             signal.signal(sig, h)
 
     # --- summary ------------------------------------------------------------------------
-    def _write_summary(self, code: int) -> None:
+    def _node_entries(self) -> dict[str, Any]:
+        """Each local node's status, placement, traceback and own summary."""
         nodes: dict[str, Any] = {}
         for name, r in self.runners.items():
             entry = r.status()
@@ -556,23 +557,12 @@ class Executor:
             except Exception as exc:
                 entry["summary"] = {"error": f"summary() failed: {exc}"}
             nodes[name] = entry
-        out = self.opts.out_dir
-        memory = {
-            "rss_start_mb": round(self._rss_start, 1),
-            "rss_peak_mb": round(self._rss_peak, 1),
-        }
-        processes = {self.opts.process or "main": memory}
-        if self.opts.process is not None:
-            part = out / "processes" / f"{self.opts.process}.json"
-            part.parent.mkdir(exist_ok=True)
-            part.write_text(
-                json.dumps(
-                    {"nodes": nodes, "failures": self.failures, "memory": memory}, default=str
-                )
-            )
-            return
+        return nodes
+
+    def _merge_process_parts(self, nodes: dict[str, Any], processes: dict[str, Any]) -> None:
+        """Fold in what each process group left in `processes/<group>.json`."""
         for group in self.child_groups:
-            part = out / "processes" / f"{group}.json"
+            part = self.opts.out_dir / "processes" / f"{group}.json"
             if part.exists():
                 data = json.loads(part.read_text())
                 nodes.update(data["nodes"])
@@ -580,6 +570,23 @@ class Executor:
                 processes[group] = data.get("memory", {})
             else:
                 self._fail(f"process {group!r} left no summary (it was killed?)")
+
+    def _write_summary(self, code: int) -> None:
+        """summary.json of the run (a process group writes its part for the main process)."""
+        nodes = self._node_entries()
+        out = self.opts.out_dir
+        memory = {
+            "rss_start_mb": round(self._rss_start, 1),
+            "rss_peak_mb": round(self._rss_peak, 1),
+        }
+        if self.opts.process is not None:
+            part = {"nodes": nodes, "failures": self.failures, "memory": memory}
+            write_text_atomic(
+                out / "processes" / f"{self.opts.process}.json", json.dumps(part, default=str)
+            )
+            return
+        processes = {"main": memory}
+        self._merge_process_parts(nodes, processes)
         if code in (EXIT_FAILED, EXIT_USAGE):
             status = "failed"
         else:
@@ -602,6 +609,4 @@ class Executor:
             "nodes": nodes,
             "metrics": metrics,
         }
-        tmp = out / "summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2, default=str))
-        os.replace(tmp, out / "summary.json")
+        write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=str))

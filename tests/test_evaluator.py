@@ -118,6 +118,7 @@ def test_without_ground_truth_says_so(tmp_path: Path) -> None:
     assert all(v is None for k, v in s["headline"].items() if k != "lost_fraction")
     assert any("no ground truth" in n for n in s["notes"])
     assert any("no gt_mesh" in n for n in s["notes"])
+    assert "no pose received" not in s["notes"]  # it was there whenever nothing had reset
     assert json.loads((tmp_path / "metrics.json").read_text())["ground_truth"] is False
     empty = Evaluator(context=NodeContext(out_dir=tmp_path), path="")
     empty.finish()

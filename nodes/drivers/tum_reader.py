@@ -133,37 +133,8 @@ class TumReader(Source):
         for note in self.notes:
             self.ctx.log.info("%s: note: %s", self.ctx.name, note)
 
-        # pair depth with colour
-        if rgb is None:
-            pairs = [(k, -1) for k in range(len(depth))]
-        elif p.pairing == "line":
-            pairs = [(k, k) for k in range(min(len(depth), len(rgb)))]
-        else:
-            pairs = [(j, i) for i, j in tum.associate(rgb.stamps, depth.stamps, p.max_gap_s)]
-            pairs.sort()
-        self.unpaired = {"depth": len(depth) - len(pairs)}
-        if rgb is not None:
-            self.unpaired["rgb"] = len(rgb) - len(pairs)
-        if not pairs:
-            raise RecordingError(
-                f"{self.root}: no depth/colour pairs within max_gap_s={p.max_gap_s} s "
-                f"({depth.path.name} {depth.stamps[0]:.6f}.., {rgb.path.name} {rgb.stamps[0]:.6f}..)"
-            )
-
-        # ground truth by nearest stamp or by line
-        gt_path = self.root / "groundtruth.txt"
-        gt_of = np.full(len(pairs), -1)
-        self.gt_poses = np.zeros((0, 4, 4))
-        if p.ground_truth and gt_path.is_file():
-            try:
-                gt_stamps, self.gt_poses = tum.read_trajectory(gt_path)
-            except tum.TumFormatError as exc:  # names file and line
-                raise RecordingError(str(exc)) from exc
-            d_idx = np.array([d for d, _ in pairs])
-            if p.pairing == "line":
-                gt_of = np.where(d_idx < len(gt_stamps), d_idx, -1)
-            else:
-                gt_of = tum.nearest(depth.stamps[d_idx], gt_stamps, p.max_gap_s)
+        pairs = self._pairs(depth, rgb)
+        gt_of = self._ground_truth(depth, pairs)
 
         stop = len(pairs) if p.stop is None else min(p.stop, len(pairs))
         keep = range(p.start, stop, p.stride)
@@ -184,6 +155,44 @@ class TumReader(Source):
                 self._exists(depth, d)
                 if rgb is not None:
                     self._exists(rgb, c)
+
+    def _pairs(self, depth: tum.Index, rgb: tum.Index | None) -> list[tuple[int, int]]:
+        """(depth line, colour line) pairs, by timestamp or line number (-1: no colour)."""
+        p = self.params
+        if rgb is None:
+            pairs = [(k, -1) for k in range(len(depth))]
+        elif p.pairing == "line":
+            pairs = [(k, k) for k in range(min(len(depth), len(rgb)))]
+        else:
+            pairs = [(j, i) for i, j in tum.associate(rgb.stamps, depth.stamps, p.max_gap_s)]
+            pairs.sort()
+        self.unpaired = {"depth": len(depth) - len(pairs)}
+        if rgb is not None:
+            self.unpaired["rgb"] = len(rgb) - len(pairs)
+        if not pairs:
+            raise RecordingError(
+                f"{self.root}: no depth/colour pairs within max_gap_s={p.max_gap_s} s "
+                f"({depth.path.name} {depth.stamps[0]:.6f}.., {rgb.path.name} {rgb.stamps[0]:.6f}..)"
+            )
+        return pairs
+
+    def _ground_truth(self, depth: tum.Index, pairs: list[tuple[int, int]]) -> np.ndarray:
+        """The ground-truth line of each pair (-1: none), by nearest stamp or by line."""
+        p = self.params
+        gt_path = self.root / "groundtruth.txt"
+        gt_of = np.full(len(pairs), -1)
+        self.gt_poses = np.zeros((0, 4, 4))
+        if p.ground_truth and gt_path.is_file():
+            try:
+                gt_stamps, self.gt_poses = tum.read_trajectory(gt_path)
+            except tum.TumFormatError as exc:  # names file and line
+                raise RecordingError(str(exc)) from exc
+            d_idx = np.array([d for d, _ in pairs])
+            if p.pairing == "line":
+                gt_of = np.where(d_idx < len(gt_stamps), d_idx, -1)
+            else:
+                gt_of = tum.nearest(depth.stamps[d_idx], gt_stamps, p.max_gap_s)
+        return gt_of
 
     def _preset(self) -> str | None:
         """The preset in use: the one asked for, or the one auto finds for a folder without

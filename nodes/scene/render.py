@@ -128,8 +128,17 @@ class Renderer:
         self._ldir = ldir / np.linalg.norm(ldir)
         self.cos_grazing = float(np.cos(np.deg2rad(grazing_deg)))
         self.edge_m, self.mixed_fraction = edge_m, mixed_fraction
+        self._init_rays(fx, fy, cx, cy)
+        self._init_geometry(target, background)
+        # random banks (normal for depth noise, uniform for drop-outs and mixing)
+        rng = np.random.default_rng(self.seed)
+        n = self.w * self.h
+        self._gauss = rng.standard_normal(2 * n, dtype=np.float32)
+        self._unif = rng.random(2 * n, dtype=np.float32)
+        self._init_background(background)
 
-        # rays through every pixel, world = camera frame
+    def _init_rays(self, fx: float, fy: float, cx: float, cy: float) -> None:
+        """Rays through every pixel, world = camera frame."""
         u, v = np.meshgrid(np.arange(self.w, dtype=np.float32), np.arange(self.h, dtype=np.float32))
         d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
         rays = np.concatenate([np.zeros_like(d), d], axis=-1).astype(np.float32)
@@ -139,7 +148,9 @@ class Renderer:
         dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
         self._dir = np.ascontiguousarray(dn, dtype=np.float32)
 
-        # geometry: target vertices first (rewritten every frame), then the background
+    def _init_geometry(self, target: SceneMesh, background: SceneMesh | None) -> None:
+        """Target vertices first (rewritten every frame), then the background; and the
+        per-triangle material tables, with one extra row for "no hit"."""
         self.target = target
         self.n_tv, self.n_tt = len(target.vertices), len(target.triangles)
         parts = [target] + ([background] if background is not None else [])
@@ -152,8 +163,6 @@ class Renderer:
         material = np.concatenate([p.material for p in parts])
         n_tris = len(material)
         self.n_tris = n_tris
-
-        # per-triangle tables, one extra row for "no hit"
         albedo = np.array([m.albedo for m in MATERIALS], dtype=np.float32)
         self._albedo = albedo[material]
         self._spec = np.array([m.specular for m in MATERIALS], np.float32)[material]
@@ -170,14 +179,10 @@ class Renderer:
             bn, bc = self._facets(background.vertices, background.triangles)
             self._lut[self.n_tt : n_tris] = self._shade(bn, bc, slice(self.n_tt, n_tris))
 
-        # random banks (normal for depth noise, uniform for drop-outs and mixing)
-        rng = np.random.default_rng(self.seed)
-        n = self.w * self.h
-        self._gauss = rng.standard_normal(2 * n, dtype=np.float32)
-        self._unif = rng.random(2 * n, dtype=np.float32)
-
-        # the background is static: cast it once; frames cast only the target's window
-        self._target_tris = o3d.core.Tensor(target.triangles.astype(np.uint32))
+    def _init_background(self, background: SceneMesh | None) -> None:
+        """The background is static: cast it once; frames cast only the target's window."""
+        n_tris = self.n_tris
+        self._target_tris = o3d.core.Tensor(self.target.triangles.astype(np.uint32))
         self._bg_z = np.full((self.h, self.w), np.inf, dtype=np.float32)
         self._bg_idx = np.full((self.h, self.w), n_tris, dtype=np.uint32)
         self._bg_n = np.zeros((self.h, self.w, 3), dtype=np.float32)
@@ -261,6 +266,30 @@ class Renderer:
         # the target's facets in the camera frame, normals turned towards the camera
         n, c = self._tn_body @ R.T, self._tc_body @ R.T + t
         n = np.where((np.sum(n * c, axis=1) > 0)[:, None], -n, n)
+        lit = self._cast_target(verts, n, c, z, idx, normals)
+
+        # colour: per-facet shading of the moved target, then one gather of packed RGBA
+        self._lut[: self.n_tt] = self._shade(n, c, slice(0, self.n_tt), lit)
+        rgba = self._lut32[idx].view(np.uint8).reshape(self.h, self.w, 4)
+
+        n_px = self.w * self.h
+        off = np.random.default_rng((self.seed, index)).integers(0, n_px, size=3)
+        color = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+        ir = self._ir_image(z, normals, idx, index) if self.ir else None  # z before the noise
+        depth = self._depth(z, normals, idx, off)
+        return Rendered(depth, color, self._label[idx] if labels else None, ir)
+
+    def _cast_target(
+        self,
+        verts: np.ndarray,
+        n: np.ndarray,
+        c: np.ndarray,
+        z: np.ndarray,
+        idx: np.ndarray,
+        normals: np.ndarray,
+    ) -> np.ndarray | None:
+        """Cast the moved target's window into z/idx/normals (nearest hit wins); with shadows,
+        also one ray per sunlit facet towards the light. Returns which facets are lit."""
         lit = None
         v0, v1, u0, u1 = self._window(verts)
         if v1 > v0 and u1 > u0:
@@ -288,14 +317,13 @@ class Renderer:
                 lit = np.ones(self.n_tt, dtype=bool)
                 lit[facing] = ~np.isfinite(th[k:])
 
-        # colour: per-facet shading of the moved target, then one gather of packed RGBA
-        self._lut[: self.n_tt] = self._shade(n, c, slice(0, self.n_tt), lit)
-        rgba = self._lut32[idx].view(np.uint8).reshape(self.h, self.w, 4)
+        return lit
 
+    def _depth(
+        self, z: np.ndarray, normals: np.ndarray, idx: np.ndarray, off: np.ndarray
+    ) -> np.ndarray:
+        """The sensor's depth image from the ray hits, with its noise model."""
         n_px = self.w * self.h
-        off = np.random.default_rng((self.seed, index)).integers(0, n_px, size=3)
-        color = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
-        ir = self._ir_image(z, normals, idx, index) if self.ir else None  # z before the noise
         depth = np.empty((self.h, self.w), dtype=np.uint16)
         _depth_kernel(
             z,
@@ -315,7 +343,7 @@ class Renderer:
             self.depth_scale,
             depth,
         )
-        return Rendered(depth, color, self._label[idx] if labels else None, ir)
+        return depth
 
     def _ir_image(self, z, normals, idx, index: int) -> np.ndarray:
         """The time-of-flight camera's IR amplitude: lit by its own emitter, so no preset's sun

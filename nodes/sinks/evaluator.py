@@ -155,7 +155,6 @@ class Evaluator(Sink):
 
     def evaluate(self) -> dict[str, Any]:
         """The full metrics of everything received."""
-        p = self.params
         report = evaluate.empty_report()
         idx = [i for i, g in enumerate(self.gt) if g is not None]
         report["ground_truth"] = bool(idx)
@@ -168,6 +167,15 @@ class Evaluator(Sink):
             report["headline"]["lost_fraction"] = metrics.tracking_loss(
                 np.array(self.ok)
             ).lost_fraction
+        report, alignment = self._trajectory_part(report, idx)
+        self._mesh_part(report, idx, alignment)
+        return report
+
+    def _trajectory_part(
+        self, report: dict[str, Any], idx: list[int]
+    ) -> tuple[dict[str, Any], np.ndarray | None]:
+        """Trajectory metrics of the poses with ground truth, and the alignment they used."""
+        p = self.params
         alignment = None
         if idx:
             report, alignment = evaluate.trajectory_report(
@@ -182,6 +190,8 @@ class Evaluator(Sink):
             )
         elif self.est:
             report["notes"].append("no ground truth in the poses: trajectory metrics skipped")
+        else:
+            report["notes"].append("no pose received")
         if self.restarts:
             report["restarts"] = self.restarts
             report["notes"].append(
@@ -190,31 +200,36 @@ class Evaluator(Sink):
                 "restart are in a new map frame, so ATE, drift and the mesh alignment mix "
                 "frames; evaluate the segments separately"
             )
-        else:
-            report["notes"].append("no pose received")
+        return report, alignment
+
+    def _mesh_part(
+        self, report: dict[str, Any], idx: list[int], alignment: np.ndarray | None
+    ) -> None:
+        """Reconstruction metrics of the last mesh against the target mesh, into `report`."""
+        p = self.params
         if self.gt_mesh is None:
             if self.mesh is not None:
                 report["notes"].append("no gt_mesh given: reconstruction metrics skipped")
-        elif self.mesh is None:
+            return
+        if self.mesh is None:
             report["notes"].append("no mesh received: reconstruction metrics skipped")
-        else:
-            first = idx[:1]
-            alignment = evaluate.mesh_alignment(
-                p.mesh_alignment,
-                np.array([self.gt[i] for i in first]).reshape(-1, 4, 4),
-                np.array([self.est[i] for i in first]).reshape(-1, 4, 4),
-                alignment,
-            )
-            evaluate.mesh_report(
-                self.mesh.vertices,
-                self.mesh.triangles,
-                *self.gt_mesh,
-                alignment=alignment,
-                tolerance_m=p.tolerance_m,
-                samples=p.samples,
-                report=report,
-            )
-        return report
+            return
+        first = idx[:1]
+        alignment = evaluate.mesh_alignment(
+            p.mesh_alignment,
+            np.array([self.gt[i] for i in first]).reshape(-1, 4, 4),
+            np.array([self.est[i] for i in first]).reshape(-1, 4, 4),
+            alignment,
+        )
+        evaluate.mesh_report(
+            self.mesh.vertices,
+            self.mesh.triangles,
+            *self.gt_mesh,
+            alignment=alignment,
+            tolerance_m=p.tolerance_m,
+            samples=p.samples,
+            report=report,
+        )
 
     def summary(self) -> dict[str, Any]:
         if self.report is None:
