@@ -38,6 +38,7 @@ from rvdslam.runtime.node import Emitted, Params, Source
 if TYPE_CHECKING:
     import open3d as o3d
 
+    from rvdslam.nodes.scene.mesh import SceneMesh
     from rvdslam.nodes.scene.render import Renderer
 
 
@@ -113,7 +114,6 @@ class Scenario(Source):
 
     def setup(self) -> None:
         from rvdslam.nodes.scene.lab import lab_background  # Open3D and numba: here, not on load
-        from rvdslam.nodes.scene.render import Renderer
 
         p = self.params
         self.rate_hz = p.rate_hz
@@ -126,22 +126,7 @@ class Scenario(Source):
         self.spec = target(p.target)
         self.target = self.spec.build(p.seed)
         self.background = lab_background(p.distance_m) if p.background else None
-        self.renderer = Renderer(
-            self.target,
-            self.background,
-            width=p.width,
-            height=p.height,
-            fx=p.fx,
-            fy=p.fy,
-            cx=p.cx,
-            cy=p.cy,
-            lighting=p.lighting,
-            noise=p.noise,
-            depth_scale=p.depth_scale,
-            seed=p.seed,
-            light_direction=p.sun_direction,
-            ir=p.ir,
-        )
+        self.renderer = self._renderer(self.background, p.seed, ir=p.ir)
         self.right = self._right_renderer() if p.stereo_baseline_m else None
         if p.motion == "tumble":
             inertia = p.inertia or self.spec.inertia
@@ -161,14 +146,19 @@ class Scenario(Source):
     def _right_renderer(self) -> Renderer:
         """The stereo pair's right camera: the same lens and light, `stereo_baseline_m` to the
         right (x_right = x_left - b), so the static lab is moved into its frame once."""
-        from rvdslam.nodes.scene.render import Renderer
-
         p = self.params
         self.T_right_left = se3.make(np.eye(3), [-p.stereo_baseline_m, 0.0, 0.0])
         bg = self.background.transformed(self.T_right_left) if self.background else None
+        return self._renderer(bg, p.seed + 1, ir=False)
+
+    def _renderer(self, background: SceneMesh | None, seed: int, *, ir: bool) -> Renderer:
+        """A renderer of the target with this node's lens, noise and light."""
+        from rvdslam.nodes.scene.render import Renderer
+
+        p = self.params
         return Renderer(
             self.target,
-            bg,
+            background,
             width=p.width,
             height=p.height,
             fx=p.fx,
@@ -178,8 +168,9 @@ class Scenario(Source):
             lighting=p.lighting,
             noise=p.noise,
             depth_scale=p.depth_scale,
-            seed=p.seed + 1,
+            seed=seed,
             light_direction=p.sun_direction,
+            ir=ir,
         )
 
     def stereo_pair(self, i: int, left: RGBDFrame) -> StereoPair:
