@@ -49,10 +49,19 @@ def test_status_table_and_telemetry_input(tmp_path: Path) -> None:
     assert read_summary(out)["nodes"]["watcher"]["links"]["status"]["received"] == len(seen)
 
 
+LATENCY_GRAPH = """\
+name: latency-test
+mode: realtime
+nodes:
+  cam: {type: "tests.nodes:FrameSource", params: {count: 60, rate_hz: 30}}
+  sink: {type: "tests.nodes:SlowSink", inputs: {frames: cam/frames}}
+"""
+
+
 def test_summary_reports_latency_percentiles(tmp_path: Path) -> None:
     """Every node that handled a captured frame reports p50 and p99 of its latency."""
     out = tmp_path / "run"
-    res = rvdslam("run", str(write_graph(tmp_path, GRAPH)), "--out", str(out), "--quiet")
+    res = rvdslam("run", str(write_graph(tmp_path, LATENCY_GRAPH)), "--out", str(out), "--quiet")
     assert res.returncode == 0, res.stderr
     sink = read_summary(out)["nodes"]["sink"]
     assert sink["in"] > 0
