@@ -32,6 +32,7 @@ CASES: list[tuple[str, float, list[str]]] = [
             "camera.type=tum_reader",
             "camera.mode=virtual_camera",
             "camera.path=recordings/scenario-arc",
+            "eval.gt_mesh=",  # a recording has no target mesh
         ],
     ),
 ]
@@ -70,7 +71,8 @@ def tracker_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, An
         loops = (node.get("summary") or {}).get("loops_kept")
         if loops is not None:
             figure(f"{case}: {name} loops kept", loops, "")
-    a, b = rt["metrics"].get("ate_rmse_m"), ll["metrics"].get("ate_rmse_m")
+    a = rt["metrics"].get("headline", {}).get("ate_rmse_m")
+    b = ll["metrics"].get("headline", {}).get("ate_rmse_m")
     if a is not None and b:
         figure(f"{case}: ATE realtime", a * 1000, "mm", ratio=b / a, peer="lossless")
         figure(f"{case}: ATE lossless", b * 1000, "mm", goal="realtime within 10 %")
@@ -86,7 +88,9 @@ def main() -> None:
     cases = list(CASES)
     if SHARED.exists():  # real 640x480 frames at 30 Hz, when the shared data is beside the checkout
         sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={SHARED}"]
-        cases.append(("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range"]))
+        cases.append(
+            ("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range", "eval.gt_mesh="])
+        )
     with tempfile.TemporaryDirectory() as tmp:
         for i, (case, rate, overrides) in enumerate(cases):
             arc = (
