@@ -30,13 +30,11 @@ import open3d as o3d
 import open3d.core as o3c
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python bench/mapper.py`
-from bench.figures import REPO, figure  # noqa: E402
+from bench.figures import REDKITCHEN, figure  # noqa: E402
 from rvdslam.nodes.lib import se3
 from rvdslam.nodes.lib.messages import PosedFrame, RGBDFrame
 from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
 from rvdslam.nodes.mappers.tsdf import Tsdf
-
-REDKITCHEN = REPO.parent / "shared" / "data" / "redkitchen-50"
 
 
 def scenario_frames(n: int, stride: int) -> list[RGBDFrame]:

@@ -31,7 +31,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python bench/...`
-from bench.figures import REPO, figure  # noqa: E402
+from bench.figures import REDKITCHEN, REPO, figure  # noqa: E402
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.filters.box_filter import BoxFilter
 from rvdslam.nodes.lib import metrics, se3
@@ -40,7 +40,6 @@ from rvdslam.nodes.trackers.difodo import Difodo
 from rvdslam.nodes.trackers.model_tracker import ModelTracker
 from rvdslam.nodes.trackers.rgbd_odometry import RgbdOdometry
 
-REDKITCHEN = REPO.parent / "shared" / "data" / "redkitchen-50"
 ARC = REPO / "recordings" / "scenario-arc"
 
 

@@ -18,9 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from bench.figures import REPO, figure
+from bench.figures import REDKITCHEN, REPO, figure
 
-SHARED = REPO.parent / "shared" / "data" / "redkitchen-50"
 # (case, --set overrides): the scenario rendered live, and recordings replayed as a camera
 CASES: list[tuple[str, float, list[str]]] = [
     ("scenario 15 Hz", 15.0, ["camera.rate_hz=15"]),
@@ -86,8 +85,10 @@ def main() -> None:
     ap.add_argument("--deg", type=float, default=30.0, help="arc of the scenario cases [deg]")
     args = ap.parse_args()
     cases = list(CASES)
-    if SHARED.exists():  # real 640x480 frames at 30 Hz, when the shared data is beside the checkout
-        sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={SHARED}"]
+    if (
+        REDKITCHEN.exists()
+    ):  # real 640x480 frames at 30 Hz, when the shared data is beside the checkout
+        sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={REDKITCHEN}"]
         cases.append(
             ("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range", "eval.gt_mesh="])
         )

@@ -16,13 +16,11 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from bench.figures import REPO
+from bench.figures import REDKITCHEN
 from rvdslam.nodes.lib import tum
 from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
 from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
 from rvdslam.runtime.node import NodeContext
-
-DATA = REPO.parent / "shared" / "data" / "redkitchen-50"
 
 
 def main() -> None:
@@ -32,12 +30,12 @@ def main() -> None:
     ap.add_argument("--jpeg", type=int, default=0, help="jpeg_quality param (0 = raw colour)")
     args = ap.parse_args()
 
-    stamps, gt = tum.read_trajectory(DATA / "groundtruth.txt")
+    stamps, gt = tum.read_trajectory(REDKITCHEN / "groundtruth.txt")
     frames = []
     for k, t in enumerate(stamps):
         name = f"{t:.6f}.png"
-        depth = cv2.imread(str(DATA / "depth" / name), cv2.IMREAD_UNCHANGED)
-        color = cv2.cvtColor(cv2.imread(str(DATA / "rgb" / name)), cv2.COLOR_BGR2RGB)
+        depth = cv2.imread(str(REDKITCHEN / "depth" / name), cv2.IMREAD_UNCHANGED)
+        color = cv2.cvtColor(cv2.imread(str(REDKITCHEN / "rgb" / name)), cv2.COLOR_BGR2RGB)
         frames.append((depth, color, gt[k]))
     sphere = o3d.geometry.TriangleMesh.create_sphere(radius=0.3, resolution=args.mesh_res)
     verts, tris = np.asarray(sphere.vertices), np.asarray(sphere.triangles)

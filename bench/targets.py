@@ -23,11 +23,10 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python bench/...`
-from bench.figures import REPO, figure  # noqa: E402
+from bench.figures import REDKITCHEN, REPO, figure  # noqa: E402
 
 SWEEP = REPO / "graphs" / "sweep_targets.yaml"
 GRAPH = REPO / "graphs" / "pose_graph.yaml"  # the sweep's graph, for the real frames
-REDKITCHEN = REPO.parent / "shared" / "data" / "redkitchen-50"
 TRACKERS = "difodo,kiss_icp,rgbd_odometry,model_tracker"
 TARGETS = "geo,upper_stage,cubesat,box_wing,debris,sphere"
 WHOLE_IMAGE = ["box.u_min=0", "box.u_max=10000", "box.v_min=0", "box.v_max=10000", "box.z_max=20"]

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python bench/trackers.py`
-from bench.figures import REPO, figure  # noqa: E402
+from bench.figures import REDKITCHEN, figure  # noqa: E402
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.lib import metrics
 from rvdslam.nodes.lib.messages import Pose, RGBDFrame
@@ -35,8 +35,6 @@ from rvdslam.nodes.trackers.base import Tracker
 from rvdslam.nodes.trackers.ground_truth import GroundTruth
 from rvdslam.nodes.trackers.kiss_icp import KissIcp
 from rvdslam.nodes.trackers.rgbd_odometry import RgbdOdometry
-
-REDKITCHEN = REPO.parent / "shared" / "data" / "redkitchen-50"
 
 
 def trackers() -> dict[str, Callable[[], Tracker]]:
