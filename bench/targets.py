@@ -7,8 +7,10 @@ redkitchen-50 - ATE and end drift per tracker x drift reduction x target.
 It runs `graphs/sweep_targets.yaml` through `rvdslam sweep` (each point its own lossless run in
 its own process, resumable: an interrupted bench rerun with the same options only runs what is
 missing), `--degrees` of turn at `--spin` deg/s, and the same graph on the real frames
-(`tum_reader`, the box filter opened to the whole 640x480 image, no target mesh). One figure
-line per number, then a Markdown table. A spin faster than the study's 2 deg/s covers the
+(`tum_reader`, the box filter opened to the whole 640x480 image, no target mesh) beside the
+peer the issue names, Open3D's dense SLAM (`t.pipelines.slam`, frame to model, as its
+`dense_slam.py` example) on the same frames, its ATE computed the evaluator's way (SE(3)
+alignment). One figure line per number, then a Markdown table. A spin faster than the study's 2 deg/s covers the
 revolution in fewer frames (less drift per degree for frame-to-frame trackers, larger steps):
 say which was run when quoting it.
 """
@@ -21,6 +23,8 @@ import subprocess
 import sys
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python bench/...`
 from bench.figures import REDKITCHEN, REPO, figure  # noqa: E402
@@ -83,6 +87,26 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def open3d_dense_slam(data: Path) -> dict[str, float]:
+    """Open3D's dense SLAM on the real frames (bench/model_tracker's loop and defaults: 5 mm
+    voxels, truncation 4 voxels, depth to 3 m): its ATE and end drift as headline figures."""
+    import open3d as o3d
+
+    from bench.model_tracker import open3d_slam
+    from rvdslam.nodes.drivers.tum_reader import TumReader
+    from rvdslam.nodes.lib import metrics, se3
+
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    frames = [e["frames"] for e in TumReader(path=str(data)).generate()]
+    opts = argparse.Namespace(voxel=0.005, block_resolution=8, trunc=4.0, depth_max=3.0,
+                              depth_diff=0.07)  # fmt: skip
+    est = np.array(open3d_slam(frames, opts))
+    ref = np.array([se3.inv(frames[0].gt_pose) @ f.gt_pose for f in frames])
+    drift = metrics.end_drift(ref, est)
+    return {"ate_rmse_m": metrics.ate(ref, est).trans_m.rmse, "drift_trans_m": drift.trans_m,
+            "drift_rot_deg": drift.rot_deg}  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--degrees", type=float, default=360.0, help="turn per run [deg]")
@@ -106,11 +130,17 @@ def main() -> None:
         kitchen = args.out / f"real-{args.data.name}"
         sweep(GRAPH, kitchen, real, {"tracker.type": args.trackers}, args.timeout)
         rows += results(kitchen, target=args.data.name)
+        peer = open3d_dense_slam(args.data)
+        rows.append({"target": args.data.name, "tracker": "open3d_dense_slam", "lane": "odometry",
+                     **peer})  # fmt: skip
     else:
         print(f"# real data skipped: no groundtruth.txt in {args.data}", flush=True)
+    peer_ate = {r["target"]: r["ate_rmse_m"] for r in rows if r["tracker"] == "open3d_dense_slam"}
     for r in rows:
         name = f"{r['target']}.{r['tracker']}.{r['lane']}"
-        figure(f"{name}.ate_rmse", r["ate_rmse_m"] * 1e3, "mm")
+        vs = r["target"] in peer_ate and r["tracker"] != "open3d_dense_slam"
+        ratio = peer_ate[r["target"]] / r["ate_rmse_m"] if vs else None
+        figure(f"{name}.ate_rmse", r["ate_rmse_m"] * 1e3, "mm", ratio, "open3d_dense_slam")
         figure(f"{name}.end_drift_trans", r["drift_trans_m"] * 1e3, "mm")
         figure(f"{name}.end_drift_rot", r["drift_rot_deg"], "deg")
     print(f"\n{tag}, {len(rows)} trajectories:\n\n{table(rows)}", flush=True)
