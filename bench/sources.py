@@ -2,6 +2,7 @@
 RealSense playback, and the recorder's sustained write rate.
 
     .venv/bin/python bench/sources.py [--frames 60] [--repeat 2] [--targets] [--sensors-only]
+                                      [--recorder-only]
 
 One line per figure: `name value unit [ratio vs peer]`. The render rate is also given as a
 ratio to the raw `RaycastingScene.cast_rays` call on the same rays and scene (the floor any
@@ -135,10 +136,10 @@ def realsense_playback_fps(
     return fps
 
 
-def recorder_fps(frames: int) -> tuple[float, float]:
-    """Frames per second the recorder sustains writing 512x424 RGB-D PNGs (the shipped scenario
-    frames, cycled, so the PNG encoder sees real content): by the wall clock, and by this
-    process's CPU time (what one otherwise idle core would give: the machine is shared)."""
+def recorder_fps(frames: int, **params: object) -> tuple[float, float, int]:
+    """Frames per second the recorder (with `params`) sustains writing 512x424 RGB-D PNGs (the
+    shipped scenario frames, cycled, so the PNG encoder sees real content): by the wall clock,
+    and per CPU second of this process (the machine is shared), and the frames it missed."""
     import tempfile
 
     from rvdslam.nodes.sinks.recorder import Recorder
@@ -146,18 +147,41 @@ def recorder_fps(frames: int) -> tuple[float, float]:
 
     source = [e["frames"] for e in TumReader(path=str(SHIPPED), stop=20).generate()]
     with tempfile.TemporaryDirectory() as tmp:
-        rec = Recorder(context=NodeContext(out_dir=Path(tmp)), path="rec")
+        rec = Recorder(context=NodeContext(out_dir=Path(tmp)), path="rec", **params)
         t0, c0 = time.perf_counter(), time.process_time()
         for k in range(frames):
             rec.process("frames", source[k % len(source)].replace(seq=k, stamp=k / 60.0))
         rec.finish()
         fps = frames / (time.perf_counter() - t0)
         cpu_fps = frames / (time.process_time() - c0)
+        missed = rec.summary()["frames_missed"]
         rec.close()
         written = len((Path(tmp) / "rec" / "depth.txt").read_text().splitlines()) - 2
     if written != frames:
         raise RuntimeError(f"recorder wrote {written} of {frames} frames")
-    return fps, cpu_fps
+    return fps, cpu_fps, missed
+
+
+# the recorder before issue 14's rate work: one writer thread, zlib's default strategy
+RECORDER_BEFORE = {"writers": 1, "png_strategy": "default"}
+
+
+def recorder_figures(frames: int) -> None:
+    """The recorder's rate as shipped, against the one-thread default-strategy writer, both
+    measured here interleaved (before, after, before, after) so both see the same load."""
+    runs: dict[str, list[tuple[float, float, int]]] = {"before": [], "after": []}
+    for _ in range(2):
+        runs["before"].append(recorder_fps(frames, **RECORDER_BEFORE))
+        runs["after"].append(recorder_fps(frames))
+    (b, b_cpu, _), (fps, cpu_fps, missed) = (max(r) for r in runs.values())
+    print(
+        f"recorder_512x424_rgbd_fps {fps:.1f} Hz {fps / 60:.2f}x goal 60 Hz, {fps / b:.2f}x "
+        f"before ({b:.1f} Hz); {frames} of {frames} frames written, {missed} missed"
+    )
+    print(
+        f"recorder_512x424_rgbd_cpu_fps {cpu_fps:.1f} Hz {cpu_fps / b_cpu:.2f}x before "
+        f"({b_cpu:.1f} Hz; per CPU second of this process)"
+    )
 
 
 def stereo_depth_error(frames: int) -> tuple[float, float, float]:
@@ -195,12 +219,7 @@ def sensor_figures(frames: int) -> None:
                 fps = realsense_playback_fps(w, h, frames, align, compress)
                 tag = f"{w}x{h}_{align}_{'compressed' if compress else 'raw'}"
                 print(f"realsense_playback_{tag}_fps {fps:.1f} Hz {fps / 90:.2f}x goal 90 Hz")
-    fps, cpu_fps = recorder_fps(frames)
-    print(f"recorder_512x424_rgbd_fps {fps:.1f} Hz {fps / 60:.2f}x goal 60 Hz (no frame dropped)")
-    print(
-        f"recorder_512x424_rgbd_cpu_fps {cpu_fps:.1f} Hz {cpu_fps / 60:.2f}x goal 60 Hz "
-        "(per CPU second of this process)"
-    )
+    recorder_figures(frames)
 
 
 def main() -> None:
@@ -209,7 +228,11 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2, help="passes over each recording (best)")
     ap.add_argument("--targets", action="store_true", help="also every library target's rate")
     ap.add_argument("--sensors-only", action="store_true", help="only RealSense and recorder")
+    ap.add_argument("--recorder-only", action="store_true", help="only the recorder's rate")
     args = ap.parse_args()
+    if args.recorder_only:
+        recorder_figures(max(args.frames, 120))
+        return
     sensor_figures(max(args.frames, 120))
     if args.sensors_only:
         return

@@ -14,6 +14,7 @@ from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.lib import tum
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.nodes.sinks.recorder import Recorder
+from rvdslam.runtime.files import WriteError
 from rvdslam.runtime.node import NodeContext
 from rvdslam.runtime.registry import resolve
 
@@ -63,7 +64,7 @@ def test_writes_the_layout_and_flushes_as_it_goes(tmp_path) -> None:
         )
         rec.process("frames", f)
     root = tmp_path / "out"
-    # before finish(): every index line is already on disk
+    rec.finish()  # the writers' last frames are indexed here
     assert len(_data_lines(root / "depth.txt")) == 3 and len(_data_lines(root / "rgb.txt")) == 3
     assert _data_lines(root / "rgb.txt")[0] == "1.500000 rgb/1.500000.png"
     assert not (root / "groundtruth.txt").exists()  # frames carry no gt
@@ -75,9 +76,61 @@ def test_writes_the_layout_and_flushes_as_it_goes(tmp_path) -> None:
     assert d.dtype == np.uint16 and (d == depth).all()
     bgr = cv2.imread(str(root / "rgb/1.500000.png"), cv2.IMREAD_UNCHANGED)
     assert bgr.dtype == np.uint8 and tuple(bgr[0, 0]) == (0, 0, 255)  # BGR on disk
-    rec.finish()
     rec.close()
     assert rec.summary()["bytes"] > 0
+
+
+def _small(seq: int, stamp: float | None = None) -> RGBDFrame:
+    depth = np.full((24, 32), 1000 + seq, np.uint16)
+    color = np.full((24, 32, 3), seq % 256, np.uint8)
+    stamp = seq / 30 if stamp is None else stamp
+    return RGBDFrame(seq=seq, stamp=stamp, depth=depth, color=color, fx=30.0, fy=30.0)
+
+
+def test_writers_index_frames_in_order_as_they_land(tmp_path) -> None:
+    rec = Recorder(path=str(tmp_path), writers=3)
+    for i in range(24):
+        rec.process("frames", _small(i))
+        on_disk = _data_lines(tmp_path / "depth.txt")
+        # at most two frames per writer in flight; the rest is indexed and flushed already
+        assert i + 1 - 6 <= len(on_disk) <= i + 1
+        assert on_disk == [f"{k / 30:.6f} depth/{k / 30:.6f}.png" for k in range(len(on_disk))]
+        for line in on_disk:  # an indexed image is on disk, complete
+            assert cv2.imread(str(tmp_path / line.split()[1]), cv2.IMREAD_UNCHANGED) is not None
+    rec.finish()
+    rec.close()
+    assert len(_data_lines(tmp_path / "rgb.txt")) == 24
+    back = [m["frames"] for m in TumReader(path=str(tmp_path)).generate()]
+    assert [int(f.depth[0, 0]) for f in back] == [1000 + k for k in range(24)]
+    assert rec.summary()["frames"] == 24 and rec.summary()["frames_missed"] == 0
+
+
+def test_frames_missing_upstream_are_counted(tmp_path, caplog) -> None:
+    rec = Recorder(path=str(tmp_path))
+    for seq in (0, 1, 4, 5, 9):  # 2, 3, 6, 7 and 8 were dropped before the recorder
+        rec.process("frames", _small(seq))
+    with caplog.at_level("WARNING", logger="rvdslam"):
+        rec.finish()
+    rec.close()
+    assert rec.summary()["frames"] == 5 and rec.summary()["frames_missed"] == 5
+    assert "5 frame(s) numbered by the source never reached the recorder" in caplog.text
+
+
+def test_a_failed_write_in_a_writer_names_the_file_and_keeps_the_index_whole(tmp_path) -> None:
+    rec = Recorder(path=str(tmp_path), writers=2)
+    rec.process("frames", _small(0))
+    blocker = tmp_path / "depth" / f"{3 / 30:.6f}.png"
+    blocker.mkdir()  # frame 3's depth image cannot be written
+    with pytest.raises(WriteError, match=str(blocker)):
+        for i in range(1, 8):
+            rec.process("frames", _small(i))
+        rec.finish()
+    rec.close()
+    # the index lists exactly frames 0-2, each with its image: nothing half-written
+    assert _data_lines(tmp_path / "depth.txt") == [
+        f"{k / 30:.6f} depth/{k / 30:.6f}.png" for k in range(3)
+    ]
+    assert rec.summary()["frames"] == 3
 
 
 def test_repeated_stamps_get_unique_file_names(tmp_path) -> None:

@@ -2,17 +2,22 @@
 
 Layout (thesis 5.5.5): `rgb/<stamp>.png` (8-bit colour), `depth/<stamp>.png` (16-bit),
 `rgb.txt`, `depth.txt`, `intrinsics.txt`, `scale.txt`, and `groundtruth.txt` when frames
-carry a ground-truth pose. Every index line is flushed as it is written, so a run stopped
-half-way leaves a readable recording of the frames so far. PNGs are encoded in memory and
-written with their size checked; a failed write (a full disk) is a `WriteError` naming the
-file, and at the end the index files are read back and counted.
+carry a ground-truth pose. PNGs are encoded and written by a small pool of writer threads
+(OpenCV's encoder releases the GIL), at most two frames per writer in flight; a frame's index
+lines are written, in frame order, once its images are on disk, and flushed, so a run stopped
+half-way leaves a readable recording of the frames so far. Every PNG's size on disk is
+checked; a failed write (a full disk) is a `WriteError` naming the file, and at the end the
+index files are read back and counted. Frames the source numbered but the recorder never
+received (dropped upstream) are counted from gaps in `seq`.
 """
 
 from __future__ import annotations
 
 import shutil
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import IO, Any, ClassVar
+from typing import IO, Any, ClassVar, Literal
 
 import cv2
 import numpy as np
@@ -26,6 +31,16 @@ from rvdslam.runtime.node import Emitted, Params, Sink
 
 LAYOUT_FILES = ("rgb.txt", "depth.txt", "groundtruth.txt", "intrinsics.txt", "scale.txt")
 LAYOUT_DIRS = ("rgb", "depth")
+# zlib strategies for the PNG encoder. RLE, measured on the shipped 512x424 arc at level 1:
+# depth 7.8 ms and 206 KB against 11.3 ms and 215 KB (default), colour 3.6 against 5.6 ms;
+# on real 640x480 Kinect frames (redkitchen) 10.2/21.4 ms against 10.3/26.9 ms, 13-17 %
+# smaller. Lossless either way: only how zlib searches for matches changes.
+PNG_STRATEGIES = {
+    "rle": cv2.IMWRITE_PNG_STRATEGY_RLE,
+    "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT,
+    "filtered": cv2.IMWRITE_PNG_STRATEGY_FILTERED,
+    "huffman": cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+}
 
 
 class RecordingExists(FileExistsError):
@@ -59,6 +74,12 @@ class Recorder(Sink):
         png_compression: int = Field(
             1, ge=0, le=9, description="PNG compression level (0-9; 1 is fast, 3+ smaller)"
         )
+        png_strategy: Literal["rle", "default", "filtered", "huffman"] = Field(
+            "rle", description="zlib strategy of the PNG encoder (rle: fastest, lossless)"
+        )
+        writers: int = Field(
+            2, ge=1, le=16, description="threads encoding and writing PNGs (frames in parallel)"
+        )
 
     def setup(self) -> None:
         self.root: Path | None = None
@@ -67,6 +88,11 @@ class Recorder(Sink):
         self.intrinsics: tuple[float, ...] | None = None
         self.intrinsics_changes = 0
         self.last_stamp = -np.inf
+        self.last_seq: int | None = None
+        self.missed = 0  # frames numbered by the source that never reached the recorder
+        self.pool = ThreadPoolExecutor(self.params.writers, thread_name_prefix="recorder")
+        # per frame in flight: its images' write, then its index lines (kind, text)
+        self.pending: deque[tuple[Future[int], list[tuple[str, str]]]] = deque()
 
     def _open(self, frame: RGBDFrame) -> None:
         """Create the folders and write intrinsics and scale from the first frame."""
@@ -98,17 +124,25 @@ class Recorder(Sink):
             self.files[kind] = f
         return self.files[kind]
 
-    def _write_png(self, rel: str, image: np.ndarray) -> None:
-        path = self.root / rel
-        ok, data = cv2.imencode(
-            ".png", image, [cv2.IMWRITE_PNG_COMPRESSION, self.params.png_compression]
-        )
-        if not ok:
-            raise OSError(f"{path}: OpenCV could not encode the image as PNG")
-        guard(path, lambda: path.write_bytes(data.tobytes()))
-        if path.stat().st_size != data.size:
-            raise WriteError(f"{path}: {path.stat().st_size} of {data.size} bytes on disk")
-        self.bytes += data.size
+    def _write_pngs(self, images: list[tuple[str, np.ndarray]]) -> int:
+        """Encode and write one frame's images (in a writer thread); the bytes written."""
+        written = 0
+        for rel, image in images:
+            path = self.root / rel
+            flags = [
+                cv2.IMWRITE_PNG_COMPRESSION,
+                self.params.png_compression,
+                cv2.IMWRITE_PNG_STRATEGY,
+                PNG_STRATEGIES[self.params.png_strategy],
+            ]
+            ok, data = cv2.imencode(".png", image, flags)
+            if not ok:
+                raise OSError(f"{path}: OpenCV could not encode the image as PNG")
+            guard(path, lambda path=path, data=data: path.write_bytes(data.tobytes()))
+            if path.stat().st_size != data.size:
+                raise WriteError(f"{path}: {path.stat().st_size} of {data.size} bytes on disk")
+            written += data.size
+        return written
 
     def process(self, port: str, msg: Message) -> Emitted:
         frame: RGBDFrame = msg  # type: ignore[assignment]
@@ -116,23 +150,37 @@ class Recorder(Sink):
             self._open(frame)
         if (frame.fx, frame.fy, frame.cx, frame.cy) != self.intrinsics:
             self.intrinsics_changes += 1  # the layout holds one set; counted in the summary
+        if self.last_seq is not None and frame.seq > self.last_seq + 1:
+            self.missed += frame.seq - self.last_seq - 1
+        self.last_seq = frame.seq
         name = f"{frame.stamp:.6f}"
         if frame.stamp <= self.last_stamp:  # keep file names unique and the index increasing
             name = f"{frame.stamp:.6f}_{frame.seq}"
         self.last_stamp = max(self.last_stamp, frame.stamp)
-        depth = np.ascontiguousarray(frame.depth, dtype=np.uint16)
-        self._write_png(f"depth/{name}.png", depth)
-        self._line("depth", tum.format_index_line(frame.stamp, f"depth/{name}.png"))
+        images = [(f"depth/{name}.png", np.ascontiguousarray(frame.depth, dtype=np.uint16))]
+        lines = [("depth", tum.format_index_line(frame.stamp, f"depth/{name}.png"))]
         if frame.color is not None:
             bgr = cv2.cvtColor(np.ascontiguousarray(frame.color, dtype=np.uint8), cv2.COLOR_RGB2BGR)
-            self._write_png(f"rgb/{name}.png", bgr)
-            self._line("rgb", tum.format_index_line(frame.stamp, f"rgb/{name}.png"))
-            self.color_frames += 1
+            images.append((f"rgb/{name}.png", bgr))
+            lines.append(("rgb", tum.format_index_line(frame.stamp, f"rgb/{name}.png")))
         if frame.gt_pose is not None:
-            self._line("groundtruth", tum.format_pose_line(frame.stamp, np.asarray(frame.gt_pose)))
-            self.gt_frames += 1
-        self.frames += 1
+            pose = np.asarray(frame.gt_pose)
+            lines.append(("groundtruth", tum.format_pose_line(frame.stamp, pose)))
+        self.pending.append((self.pool.submit(self._write_pngs, images), lines))
+        self._collect(in_flight=2 * self.params.writers)
         return None
+
+    def _collect(self, in_flight: int) -> None:
+        """Index the frames whose images are on disk, in frame order, waiting for the oldest
+        while more than `in_flight` frames are pending (0: all). A failed write raises here."""
+        while self.pending and (self.pending[0][0].done() or len(self.pending) > in_flight):
+            write, lines = self.pending.popleft()
+            self.bytes += write.result()
+            for kind, text in lines:
+                self._line(kind, text)
+            self.frames += 1
+            self.color_frames += any(kind == "rgb" for kind, _ in lines)
+            self.gt_frames += any(kind == "groundtruth" for kind, _ in lines)
 
     def _line(self, kind: str, text: str) -> None:
         f = self.files[kind] if kind == "depth" else self._index(kind)
@@ -144,7 +192,15 @@ class Recorder(Sink):
         guard(Path(f.name), write)
 
     def finish(self) -> Emitted:
-        """Flush the index files and read them back: one entry per frame written."""
+        """Wait for the writers, flush the index files and read them back: one entry per
+        frame written."""
+        self._collect(in_flight=0)
+        if self.missed:
+            self.ctx.log.warning(
+                "%d frame(s) numbered by the source never reached the recorder "
+                "(dropped upstream; give its input a lossless queue)",
+                self.missed,
+            )
         for f in self.files.values():
             guard(Path(f.name), f.flush)
         counts = {"depth": self.frames, "rgb": self.color_frames, "groundtruth": self.gt_frames}
@@ -158,6 +214,7 @@ class Recorder(Sink):
         return None
 
     def close(self) -> None:
+        self.pool.shutdown(wait=True)  # images in flight land; their index lines do not
         for f in self.files.values():
             try:
                 f.close()
@@ -175,5 +232,6 @@ class Recorder(Sink):
             "color_frames": self.color_frames,
             "gt_frames": self.gt_frames,
             "bytes": self.bytes,
+            "frames_missed": self.missed,
             "intrinsics_changes": self.intrinsics_changes,
         }
