@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from rvdslam.runtime.backlog import Backlog
 from rvdslam.runtime.codec import encode, encode_control
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.screen import EOS, Screen
@@ -122,6 +123,7 @@ class Outlet:
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
         )
         self.sent = 0
+        self.backlog: Backlog | None = None  # set for a lossless link that may go down
 
     def _put(self, payload: bytes) -> None:
         # names this publisher as the source: consumers take data from their producer only
@@ -132,11 +134,19 @@ class Outlet:
         freeze(msg)
         for inlet in LOCAL.inlets(self.key):
             inlet.deliver(msg, meta)
-        if self._pub.matching_status.matching:  # encode only when someone remote listens
-            self._put(encode(msg, meta, self.compression))
+        if self.backlog is not None:
+            self.backlog.send(msg, meta)
+        elif self._pub.matching_status.matching:  # encode only when someone remote listens
+            self.publish(msg, meta)
         self.sent += 1
 
+    def publish(self, msg: Message, meta: dict[str, Any]) -> None:
+        """Put one message on the wire for the consumers in other processes."""
+        self._put(encode(msg, meta, self.compression))
+
     def send_eos(self) -> None:
+        if self.backlog is not None:  # what waited for the link goes before the end of stream
+            self.backlog.drain()
         for inlet in LOCAL.inlets(self.key):
             inlet.deliver_eos(self.sent)
         # never dropped, even on a realtime link: without it the consumer would wait forever

@@ -5,7 +5,9 @@ are never stuck behind saturated data: head-of-line blocking; docs/architecture.
 node runs in its own thread; `process:` groups run as child processes of the main one;
 `machine:` nodes run where `rvdslam run --machine NAME` was started. A run ends when every
 local node has drained its inputs, on Ctrl-C / SIGTERM (sources stop, the rest drains), when a
-node fails, or when a node of another process or machine vanishes.
+node fails, or when a node of another process or machine vanishes - for a node of another
+machine, only once it has been gone longer than its links' `outage_s` (within it the link
+resumes by itself, lossless outputs to it wait in a `Backlog`).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import psutil
 import zenoh
 
 from rvdslam.runtime import active, control, keys, telemetry
+from rvdslam.runtime.backlog import Backlog
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from rvdslam.runtime.files import write_text_atomic
@@ -95,6 +98,7 @@ class Executor:
         self._resolved = graph.to_dict()
         self._fingerprint = fingerprint(self._resolved)
         self.producers: dict[str, str] = {}  # remote node -> Zenoh id of its data session
+        self._outages: dict[str, float] = {}  # node of another machine -> when it went away
 
     def _process_label(self) -> str:
         return f"{self.opts.machine or 'host'}.{self.opts.process or 'main'}"
@@ -179,6 +183,9 @@ class Executor:
                 )
                 for port in spec.cls.outputs
             }
+            for port, outlet in outlets.items():
+                if self._may_go_down(spec.name, port):
+                    outlet.backlog = Backlog(outlet.publish, outlet.matched)
             paced = (
                 isinstance(node, Source)
                 and g.mode == "realtime"
@@ -197,6 +204,31 @@ class Executor:
             if c in self.remote
         ]
         return bool(modes) and all(m == "realtime" for m in modes)
+
+    def _may_go_down(self, node: str, port: str) -> bool:
+        """Whether an output has a lossless consumer on another machine that may be out of
+        reach for a while (`outage_s`): then what it sends meanwhile waits in a backlog."""
+        return any(
+            self.graph.nodes[c].inputs[p].mode == "lossless"
+            and self.graph.nodes[c].inputs[p].outage_s > 0
+            and self.graph.nodes[c].machine != self.opts.machine
+            for c, p in self.graph.consumers(node, port)
+        )
+
+    def _outage_limit(self, node: str) -> tuple[float, str]:
+        """How long `node`'s machine may be out of reach, and the link that says so: the least
+        `outage_s` of the links between this process and that machine (else the graph's)."""
+        machine = self.graph.nodes[node].machine
+        if machine == self.opts.machine:
+            return 0.0, ""  # a process of this machine: gone is gone
+        there = {n for n, spec in self.graph.nodes.items() if spec.machine == machine}
+        links = [
+            (i.outage_s, f"{i.source_node}/{i.source_port} -> {n}.{p}")
+            for n, spec in self.graph.nodes.items()
+            for p, i in spec.inputs.items()
+            if {i.source_node, n} & there and {i.source_node, n} & set(self.runners)
+        ]
+        return min(links, default=(self.graph.outage_s, f"to machine {machine!r}"))
 
     def _declare_presence(self) -> None:
         lv = self.data.liveliness()
@@ -219,15 +251,52 @@ class Executor:
         with self._changed:
             if sample.kind == zenoh.SampleKind.PUT:
                 (self._alive if what == "@node" else self._done).add(node)
+                if what == "@node" and node in self._outages:
+                    gone = time.monotonic() - self._outages.pop(node)
+                    log.warning("node %r is back after %.1f s: the link resumed", node, gone)
             elif what == "@node" and node in self._alive:
                 self._alive.discard(node)
-                if node not in self._done and node in self.remote:  # each one, even mid-stop
-                    spec = self.graph.nodes.get(node)
-                    where = f" on machine {spec.machine!r}" if spec and spec.machine else ""
-                    self._fail(f"node {node!r}{where} vanished before it finished")
-                if node in self.remote:  # finished or not, nothing more will come from it
-                    self._force_eos_from(node)
+                self._gone(node)
             self._changed.notify_all()
+
+    def _gone(self, node: str) -> None:
+        """A node's token went away (call with `_changed` held): it finished, it failed, or
+        the link to its machine is down (then it has `outage_s` to come back)."""
+        if node not in self.remote:
+            return
+        if node not in self._done and self._outage_limit(node)[0]:
+            log.warning("node %r is out of reach: waiting for the link to resume", node)
+            self._outages[node] = time.monotonic()
+            return
+        if node not in self._done:  # each one, even mid-stop
+            spec = self.graph.nodes.get(node)
+            where = f" on machine {spec.machine!r}" if spec and spec.machine else ""
+            self._fail(f"node {node!r}{where} vanished before it finished")
+        self._force_eos_from(node)  # finished or not, nothing more will come from it
+
+    def _check_outages(self) -> None:
+        """Fail the run once per machine out of reach longer than one of its links allows
+        (call with `_changed` held): inputs from it end, outputs waiting for it give up."""
+        now = time.monotonic()
+        for node, since in list(self._outages.items()):
+            limit, link = self._outage_limit(node)
+            if node not in self._outages or now - since <= limit:
+                continue
+            machine = self.graph.nodes[node].machine
+            self._fail(
+                f"link {link}: machine {machine!r} out of reach for {now - since:.1f} s, "
+                f"longer than its outage_s of {limit:g} s"
+            )
+            for gone in [n for n in self._outages if self.graph.nodes[n].machine == machine]:
+                del self._outages[gone]
+                self._force_eos_from(gone)
+                self._give_up_links_to(gone)
+
+    def _give_up_links_to(self, node: str) -> None:
+        for r in self.runners.values():
+            for port, outlet in r.outlets.items():
+                if outlet.backlog and node in (c for c, _ in self.graph.consumers(r.name, port)):
+                    outlet.backlog.close()
 
     def _fail(self, message: str) -> None:
         self.failures.append({"time": time.time(), "message": message})
@@ -396,6 +465,9 @@ class Executor:
             r.abort_requested = True
             r.command("stop")
             r.inlets.close()
+            for outlet in r.outlets.values():
+                if outlet.backlog is not None:
+                    outlet.backlog.close()
 
     def _linger(self) -> None:
         """Keep the links open until every other process's nodes are done (or gone): over a
@@ -403,8 +475,11 @@ class Executor:
         now would cut them off and make us look vanished."""
         deadline = time.monotonic() + self.opts.drain_s
         with self._changed:
-            while time.monotonic() < deadline and not self.interrupted:
-                if all(n in self._done or n not in self._alive for n in self.remote):
+            while (time.monotonic() < deadline or self._outages) and not self.interrupted:
+                self._check_outages()
+                if not self._outages and all(
+                    n in self._done or n not in self._alive for n in self.remote
+                ):
                     return
                 self._changed.wait(0.1)
 
@@ -435,6 +510,7 @@ class Executor:
                         self.request_stop("failure")
                     finally:
                         self._changed.acquire()
+                self._check_outages()
                 stopping = self._stopping_since
                 self._changed.wait(0.1)
             if (
@@ -552,6 +628,9 @@ class Executor:
             entry["machine"] = self.graph.nodes[name].machine
             if r.error:
                 entry["traceback"] = r.error
+            kept = {p: o.backlog.stats() for p, o in r.outlets.items() if o.backlog is not None}
+            if kept:
+                entry["backlog"] = kept  # outputs that waited for a link that was down
             try:
                 entry["summary"] = r.node.summary()
             except Exception as exc:

@@ -53,6 +53,7 @@ class InputSpec:
     source_port: str
     queue: int
     mode: str
+    outage_s: float = 0.0  # how long the link may be down when it crosses machines
 
 
 @dataclass
@@ -80,6 +81,7 @@ class Graph:
     machines: dict[str, dict[str, Any]]
     file: str = "<graph>"
     notes: list[str] = field(default_factory=list)
+    outage_s: float = 0.0  # links' default, and for nodes of another machine with no link
     plugin_dirs: list[Path] = field(
         default_factory=list
     )  # where `module:Class` types may come from
@@ -97,6 +99,7 @@ class Graph:
                         else f"{i.source_node}/{i.source_port}",
                         "queue": i.queue,
                         "mode": i.mode,
+                        **({"outage_s": i.outage_s} if i.outage_s else {}),
                     }
                     for p, i in n.inputs.items()
                 }
@@ -107,6 +110,8 @@ class Graph:
                 entry["compress"] = n.compress
             nodes[n.name] = entry
         out: dict[str, Any] = {"name": self.name, "mode": self.mode, "nodes": nodes}
+        if self.outage_s:
+            out["outage_s"] = self.outage_s
         if self.machines:
             out["machines"] = self.machines
         if self.plugin_dirs:  # absolute: a `process:` worker reads this copy from the run folder
@@ -274,10 +279,10 @@ class _Validator:
             hint = f"it names the run folder: use {NAME_RULE}"
             self.add(f"graph name {name!r} is not allowed", fld="name", path=("name",), hint=hint)
         self.fail_if_any()
-        self._wire(specs, parsed, mode or top.mode, top.queue)
+        self._wire(specs, parsed, mode or top.mode, top.queue, top.outage_s)
         self._check_cycles(specs)
         machines = {m: e.model_dump(exclude_none=True) for m, e in top.machines.items()}
-        graph = Graph(name, mode or top.mode, specs, machines, self.file, self.notes)
+        graph = Graph(name, mode or top.mode, specs, machines, self.file, self.notes, top.outage_s)
         graph.plugin_dirs = self.plugin_dirs
         if machine is not None and machine not in graph.machine_names():
             self._unknown_machine(machine, graph.machine_names())
@@ -473,6 +478,7 @@ class _Validator:
         parsed: dict[str, NodeEntry],
         mode: str,
         queue: int | None,
+        outage_s: float,
     ) -> None:
         for spec in specs.values():
             inputs = parsed[spec.name].inputs
@@ -486,7 +492,7 @@ class _Validator:
                 )
                 continue
             for port, wiring in inputs.items():
-                self._input(spec, specs, port, wiring, mode, queue, (*path, port))
+                self._input(spec, specs, port, wiring, (mode, queue, outage_s), (*path, port))
             for port in spec.cls.required():
                 if port not in inputs:
                     self.add(
@@ -505,10 +511,11 @@ class _Validator:
         specs: dict[str, NodeSpec],
         port: str,
         wiring: InputEntry,
-        mode: str,
-        queue: int | None,
+        defaults: tuple[str, int | None, float],
         path: tuple[str, ...],
     ) -> None:
+        """One input's wiring; `defaults` are the graph's mode, queue and outage_s."""
+        mode, queue, outage_s = defaults
         node, fld = spec.name, f"inputs.{port}"
         if port not in spec.cls.inputs:
             self.add(
@@ -528,7 +535,9 @@ class _Validator:
             return
         src = self._source(spec, specs, port, wiring.source, path)
         if src is not None:
-            spec.inputs[port] = InputSpec(src.name, wiring.source.split("/")[1], in_queue, in_mode)
+            outage = outage_s if wiring.outage_s is None else wiring.outage_s
+            src_port = wiring.source.split("/")[1]
+            spec.inputs[port] = InputSpec(src.name, src_port, in_queue, in_mode, outage)
 
     def _telemetry(self, spec: NodeSpec, port: str, queue: int, path: tuple[str, ...]) -> None:
         if not issubclass(Status, spec.cls.inputs[port]):

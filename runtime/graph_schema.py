@@ -80,6 +80,9 @@ def _as_input(value: Any) -> Any:
 
 Endpoints = Annotated[str | list[str], BeforeValidator(_endpoints)]
 Queue = Annotated[int, Field(strict=True, ge=1)]
+# how long a link to another machine may be down before the run fails [s]; 0: not at all
+Outage = Annotated[float, Field(ge=0, le=86400)]
+OUTAGE_RULE = "seconds a link to another machine may be down, from 0 (not at all) to 86400"
 _STRICT = ConfigDict(extra="forbid", strict=True)
 
 
@@ -98,6 +101,7 @@ class InputEntry(BaseModel):
     source: str = Field(alias="from", strict=True)
     queue: Queue | None = None
     mode: Mode | None = None
+    outage_s: Outage | None = None
 
 
 class NodeEntry(BaseModel):
@@ -122,6 +126,7 @@ class GraphFile(BaseModel):
     description: str | None = None
     mode: Mode = "lossless"
     queue: Queue | None = None  # None: per mode (lossless 4, realtime 1 = newest only)
+    outage_s: Outage = 0.0  # the default of every link's `outage_s`
     machines: dict[str, MachineEntry] = Field(default_factory=dict)
     plugins: list[str] = Field(default_factory=list)
     nodes: dict[Any, Any]  # names are checked with the entries, so a bad one is named
@@ -183,6 +188,8 @@ def _graph_issue(err: ErrorDetails, lines: Lines) -> GraphIssue:
         return _issue(f"unknown mode {value!r}", lines, loc, fld="mode", hint=hint)
     if top == "queue":
         return _issue(f"queue must be a whole number >= 1, got {value!r}", lines, loc, fld=top)
+    if top == "outage_s":
+        return _issue(f"bad outage_s {value!r}", lines, loc, fld=top, hint=OUTAGE_RULE)
     if top == "machines":
         return _machine_issue(err, lines)
     if top == "plugins":
@@ -238,7 +245,7 @@ def _input_issue(name: str, err: ErrorDetails, lines: Lines) -> GraphIssue:
         return _issue("inputs must map an input port to node/port", lines, path, name, "inputs")
     fld, key = f"inputs.{loc[1]}", str(loc[2]) if len(loc) > 2 else ""
     if kind == "extra_forbidden":
-        hint = f"valid keys: {', '.join(('from', 'queue', 'mode'))}"
+        hint = f"valid keys: {', '.join(InputEntry.model_fields)}".replace("source", "from")
         return _issue(f"unknown input key {key!r}", lines, path, name, fld, hint)
     if key == "queue":
         message = f"queue must be a whole number >= 1, got {value!r}"
@@ -246,5 +253,8 @@ def _input_issue(name: str, err: ErrorDetails, lines: Lines) -> GraphIssue:
     if key == "mode":
         hint = f"use one of {', '.join(MODES)}"
         return _issue(f"unknown mode {value!r}", lines, path, name, f"{fld}.mode", hint)
+    if key == "outage_s":
+        message = f"bad outage_s {value!r}"
+        return _issue(message, lines, path, name, f"{fld}.outage_s", OUTAGE_RULE)
     hint = "for example `camera/frames`"
     return _issue(f"expected NODE/PORT, got {value!r}", lines, path, name, fld, hint)

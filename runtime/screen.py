@@ -77,6 +77,8 @@ class Screen:
             return msg, header
         seq = header.get("meta", {}).get("lseq")
         with self._lock:
+            if isinstance(seq, int) and seq <= self._last_seq and _replayed(header):
+                return None  # sent again after an outage (runtime.backlog): already taken
             if not isinstance(seq, int) or seq <= self._last_seq:
                 self._reject("sequence", f"number {seq!r} after {self._last_seq}")
                 return None
@@ -101,3 +103,9 @@ class Screen:
     @property
     def total(self) -> int:
         return sum(self.rejected.values())
+
+
+def _replayed(header: dict[str, Any]) -> bool:
+    """Whether a message is marked as sent again after an outage (`runtime.backlog`)."""
+    meta = header.get("meta")
+    return isinstance(meta, dict) and meta.get("replay") is True

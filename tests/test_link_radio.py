@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -58,48 +59,52 @@ def proxy_server():
 
 
 def run_over_radio(tmp_path: Path, proxy_server, count: int, mode: str) -> dict:
-    """Ground listens in its namespace; the chaser reaches it only through the radio proxies."""
+    """The tests' graph over the radio link (20 Mbit/s, 100 ms each way, jitter)."""
+    r = run_split(tmp_path, proxy_server, graph(count, mode), mode, radio=True)
+    assert r["codes"] == {"ground": 0, "chaser": 0}, r["stderr"]
+    return r
+
+
+def run_split(
+    tmp_path: Path,
+    proxy_server,
+    text: str,
+    tag: str,
+    radio: bool = False,
+    during: Callable[[toxiproxy.Toxiproxy, list[str], dict[str, Path]], None] | None = None,
+) -> dict:
+    """Run graph `text` split over machines chaser and ground: the ground listens in its
+    namespace; the chaser reaches it only through proxies `TAG-data` and `TAG-control`
+    (`radio`: with the radio's toxics). `during(tp, proxies, outs)` runs while both run.
+    Returns both summaries, exit codes, stderr and output folders."""
     ns, tp = proxy_server
     data, control = free_tcp_endpoint(), free_tcp_endpoint()  # ports free here, likely there
-    via = {n: tp.proxy(f"{mode}-{n}", ep) for n, ep in (("data", data), ("control", control))}
-    for name in via:
-        toxiproxy.radio(tp, f"{mode}-{name}")
-    g = write_graph(tmp_path, graph(count, mode))
+    via = {n: tp.proxy(f"{tag}-{n}", ep) for n, ep in (("data", data), ("control", control))}
+    if radio:
+        for name in via:
+            toxiproxy.radio(tp, f"{tag}-{name}")
+    g = write_graph(tmp_path, text)
     outs = {m: tmp_path / m for m in ("chaser", "ground")}
     common = ("run", str(g), "--wait", "60", "--quiet")
+    ground = ("--listen", data, "--control-listen", control)
+    chaser = ("--connect", via["data"], "--control-connect", via["control"])
     procs = {
         "ground": spawn_in(
-            ns,
-            *common,
-            "--machine",
-            "ground",
-            "--out",
-            str(outs["ground"]),
-            "--listen",
-            data,
-            "--control-listen",
-            control,
+            ns, *common, "--machine", "ground", "--out", str(outs["ground"]), *ground
         ),
-        "chaser": spawn(
-            *common,
-            "--machine",
-            "chaser",
-            "--out",
-            str(outs["chaser"]),
-            "--connect",
-            via["data"],
-            "--control-connect",
-            via["control"],
-        ),
+        "chaser": spawn(*common, "--machine", "chaser", "--out", str(outs["chaser"]), *chaser),
     }
     try:
+        if during is not None:
+            during(tp, [f"{tag}-{n}" for n in via], outs)
         codes = {m: p.wait(timeout=180) for m, p in procs.items()}
     finally:
         for p in procs.values():
             if p.poll() is None:
                 p.kill()
-    assert codes == {"ground": 0, "chaser": 0}, {m: p.stderr.read() for m, p in procs.items()}
-    return {m: read_summary(outs[m]) for m in outs} | {"outs": outs}
+    stderr = {m: p.stderr.read() for m, p in procs.items()}
+    summaries = {m: read_summary(outs[m]) for m in outs}
+    return summaries | {"outs": outs, "codes": codes, "stderr": stderr}
 
 
 def spawn_in(ns: toxiproxy.Namespace | None, *args: str) -> subprocess.Popen:
@@ -112,7 +117,7 @@ def spawn_in(ns: toxiproxy.Namespace | None, *args: str) -> subprocess.Popen:
     )
 
 
-def _poses(out: Path) -> np.ndarray:
+def pose_stamps(out: Path) -> np.ndarray:
     rows = [r for r in (out / "trajectory.txt").read_text().splitlines() if r[:1] != "#"]
     return np.array([float(r.split()[0]) for r in rows])
 
@@ -122,7 +127,7 @@ def test_realtime_keeps_the_rate_and_every_pose(tmp_path: Path, proxy_server) ->
     r = run_over_radio(tmp_path, proxy_server, count, "realtime")
     cam = r["chaser"]["nodes"]["cam"]
     assert cam["out"] == count and cam["rate_hz"] > 0.9 * RATE  # the sensor rate, kept
-    assert np.allclose(_poses(r["outs"]["ground"]), np.arange(count) / RATE, atol=1e-6)
+    assert np.allclose(pose_stamps(r["outs"]["ground"]), np.arange(count) / RATE, atol=1e-6)
     link = r["ground"]["nodes"]["sink"]["links"]["frames"]
     assert link["emitted"] == count
     assert link["dropped"] > count // 3  # the radio carries well under half of them
@@ -136,6 +141,6 @@ def test_lossless_loses_nothing_with_bounded_memory(tmp_path: Path, proxy_server
     r = run_over_radio(tmp_path, proxy_server, count, "lossless")
     seen = json.loads((r["outs"]["ground"] / "ground.json").read_text())
     assert seen == list(range(count))
-    assert len(_poses(r["outs"]["ground"])) == count
+    assert len(pose_stamps(r["outs"]["ground"])) == count
     mem = r["chaser"]["processes"]["main"]
     assert mem["rss_peak_mb"] - mem["rss_start_mb"] < 100  # bounded queues, not a backlog
