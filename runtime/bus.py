@@ -175,7 +175,7 @@ class Inlet:
     """Subscribes to one producer port for one input of a node.
 
     lossless: bounded FIFO of `queue` messages; when it is full the Zenoh callback waits,
-    which back-pressures the producer. realtime: only the newest `queue` messages are kept;
+    which back-pressures the producer. realtime, keep_last: only the newest `queue` are kept;
     every overwritten one is counted in `stats.dropped`. Remote samples pass `screen` first
     (producer, type, sequence): what fails is counted there, never delivered.
     """

@@ -196,14 +196,15 @@ class Executor:
             )
 
     def _realtime_only(self, node: str, port: str) -> bool:
-        """Whether every consumer in another process takes this output newest-only: then a
-        saturated link drops its samples instead of holding the producer back."""
+        """Whether every consumer in another process takes this output newest-only (realtime
+        or keep_last): then a saturated link drops its samples instead of holding the producer
+        back."""
         modes = [
             self.graph.nodes[c].inputs[p].mode
             for c, p in self.graph.consumers(node, port)
             if c in self.remote
         ]
-        return bool(modes) and all(m == "realtime" for m in modes)
+        return bool(modes) and all(m != "lossless" for m in modes)  # realtime or keep_last
 
     def _may_go_down(self, node: str, port: str) -> bool:
         """Whether an output has a lossless consumer on another machine that may be out of

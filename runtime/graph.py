@@ -1,7 +1,8 @@
 """Graph files: load YAML, apply `--set` overrides, validate everything before anything runs.
 
 A graph is a dict of named nodes, each with a `type`, `params`, `inputs` wired as
-``port: node/port`` (or ``{from: node/port, queue: N, mode: realtime}``), and optional
+``port: node/port`` (or ``{from: node/port, queue: N, mode: realtime, outage_s: S}``, or
+``keep_last: N`` instead of queue and mode), and optional
 `machine`, `process` and `compress`. `graph_schema` checks what is written where; this module
 checks what needs the node classes: types, params, ports, port types, machines, cycles. Every
 problem found becomes a `GraphIssue` naming the file, node, field and line, with a
@@ -45,6 +46,7 @@ from rvdslam.runtime.registry import UnknownNodeType, did_you_mean, resolve, sug
 __all__ = ["MODES", "TELEMETRY", "Graph", "GraphError", "GraphIssue", "load_graph", "validate"]
 TELEMETRY = "@telemetry"  # an input wired here receives every node's Status, about once a second
 DEFAULT_QUEUE = 4  # lossless; a realtime input keeps only the newest message
+KEEP_LAST = "keep_last"  # an input's mode when it says `keep_last: N`
 
 
 @dataclass
@@ -97,8 +99,11 @@ class Graph:
                         "from": i.source_node
                         if i.source_node == TELEMETRY
                         else f"{i.source_node}/{i.source_port}",
-                        "queue": i.queue,
-                        "mode": i.mode,
+                        **(
+                            {"keep_last": i.queue}
+                            if i.mode == KEEP_LAST
+                            else {"queue": i.queue, "mode": i.mode}
+                        ),
                         **({"outage_s": i.outage_s} if i.outage_s else {}),
                     }
                     for p, i in n.inputs.items()
@@ -530,6 +535,12 @@ class _Validator:
             return
         in_mode = wiring.mode or mode
         in_queue = wiring.queue or queue or (DEFAULT_QUEUE if in_mode == "lossless" else 1)
+        if wiring.keep_last is not None:
+            if wiring.mode or wiring.queue:
+                hint = "keep_last: N is a mode with its own queue: drop `mode:` and `queue:`"
+                self.add("keep_last goes alone", node=node, fld=fld, path=path, hint=hint)
+                return
+            in_mode, in_queue = KEEP_LAST, wiring.keep_last
         if wiring.source == TELEMETRY:
             self._telemetry(spec, port, in_queue, path)
             return

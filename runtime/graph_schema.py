@@ -101,6 +101,7 @@ class InputEntry(BaseModel):
     source: str = Field(alias="from", strict=True)
     queue: Queue | None = None
     mode: Mode | None = None
+    keep_last: Queue | None = None  # a mode of its own: the newest N, the oldest dropped
     outage_s: Outage | None = None
 
 
@@ -247,9 +248,9 @@ def _input_issue(name: str, err: ErrorDetails, lines: Lines) -> GraphIssue:
     if kind == "extra_forbidden":
         hint = f"valid keys: {', '.join(InputEntry.model_fields)}".replace("source", "from")
         return _issue(f"unknown input key {key!r}", lines, path, name, fld, hint)
-    if key == "queue":
-        message = f"queue must be a whole number >= 1, got {value!r}"
-        return _issue(message, lines, path, name, f"{fld}.queue")
+    if key in ("queue", "keep_last"):
+        message = f"{key} must be a whole number >= 1, got {value!r}"
+        return _issue(message, lines, path, name, f"{fld}.{key}")
     if key == "mode":
         hint = f"use one of {', '.join(MODES)}"
         return _issue(f"unknown mode {value!r}", lines, path, name, f"{fld}.mode", hint)
