@@ -3,15 +3,18 @@ run through a radio link (Toxiproxy: 20 Mbit/s, 100 ms each way with jitter) in 
 lossless mode, the ground in a network namespace of its own.
 
 Compression: the 60 frames of recordings/scenario-arc (512x424, the reference scenario),
-encoded as on the wire (`runtime.codec`), at the Kinect's 15 Hz. Radio: the tests' graph
+encoded as on the wire (`runtime.codec`) under each `compress:` option (codec, JPEG quality,
+PNG level, depth-only), at the Kinect's 15 Hz. Radio: the tests' graph
 (`tests/test_link_radio.py`: 240x180 frames at 30 Hz, a pose per frame).
 
-    python -m bench.link
+    python -m bench.link [--no-radio]
 """
 
 from __future__ import annotations
 
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import cv2
@@ -19,7 +22,7 @@ import numpy as np
 
 from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
-from rvdslam.runtime.codec import COMPRESSIONS, encode
+from rvdslam.runtime.codec import Compression, encode
 from tests import toxiproxy
 from tests.test_link_radio import RATE, run_over_radio
 
@@ -42,20 +45,36 @@ def frames() -> list[RGBDFrame]:
     ]
 
 
+# the link options of a graph's `compress:`, as `rvdslam check` reads them
+OPTIONS = {
+    "raw": Compression(),
+    "png": Compression("png"),
+    "png level 9": Compression("png", level=9),
+    "jpeg q90 (depth png)": Compression("jpeg", quality=90),
+    "jpeg q50 (depth png)": Compression("jpeg", quality=50),
+    "depth-only raw": Compression(depth_only=True),
+    "depth-only png": Compression("png", depth_only=True),
+}
+
+
 def compression() -> None:
+    """Bytes per second of the frames link under each option, and the CPU time to encode."""
     fs = frames()
     raw = None
-    for codec in COMPRESSIONS:
-        size = float(np.mean([len(encode(f, {"lseq": f.seq}, codec)) for f in fs]))
+    for label, option in OPTIONS.items():
+        cpu = time.process_time()
+        size = float(np.mean([len(encode(f, {"lseq": f.seq}, option)) for f in fs]))
+        cpu_ms = (time.process_time() - cpu) / len(fs) * 1e3
         raw = raw or size
         rate = size * KINECT_HZ
+        fits = "fits" if rate < RADIO_BPS else "too much"
         figure(
-            f"link frames {codec} at {KINECT_HZ:g} Hz",
+            f"link frames {label} at {KINECT_HZ:g} Hz",
             rate / 1e6,
             "MB/s",
             ratio=size / raw,
-            peer="none",
-            goal=f"radio {RADIO_BPS / 1e6:.1f} MB/s: {'fits' if rate < RADIO_BPS else 'too much'}",
+            peer="raw",
+            goal=f"radio {RADIO_BPS / 1e6:.1f} MB/s: {fits}; encode {cpu_ms:.1f} ms CPU a frame",
         )
 
 
@@ -93,9 +112,10 @@ def radio() -> None:
             ns.close()
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     compression()
-    radio()
+    if "--no-radio" not in (sys.argv[1:] if argv is None else argv):
+        radio()
     return 0
 
 

@@ -26,7 +26,7 @@ import numpy as np
 import zenoh
 
 from rvdslam.runtime.backlog import Backlog
-from rvdslam.runtime.codec import encode, encode_control
+from rvdslam.runtime.codec import NONE, Compression, encode, encode_control
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.screen import EOS, Screen
 
@@ -109,7 +109,11 @@ class Outlet:
     """
 
     def __init__(
-        self, session: zenoh.Session, key: str, compression: str = "none", realtime: bool = False
+        self,
+        session: zenoh.Session,
+        key: str,
+        compression: Compression = NONE,
+        realtime: bool = False,
     ) -> None:
         self.key = key
         self.compression = compression

@@ -3,7 +3,8 @@
 Layout: ``b"RVDM" | u16 version | u32 header length | header JSON | padding | buffers``.
 The header names the message type, its scalar fields, and for every array its dtype, shape,
 offset and encoding. Decoding maps arrays onto the payload with `np.frombuffer` (no copy);
-optional per-link compression stores depth as PNG and colour as PNG or JPEG.
+optional per-link compression (`Compression`) stores depth images as PNG and colour images as
+PNG or JPEG, or leaves colour out (`depth_only`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import struct
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,6 +26,31 @@ _ALIGN = 64
 COMPRESSIONS = ("none", "png", "jpeg")
 
 
+@dataclass(frozen=True)
+class Compression:
+    """How an output's images travel to other processes.
+
+    `codec` none sends arrays raw; png and jpeg compress images: depth (HxW uint16) always as
+    PNG at `level` (lossless), colour (HxWx3 uint8) as PNG at `level` or JPEG at `quality`.
+    `depth_only`: colour images in fields that may be None are not sent (they arrive as None).
+    """
+
+    codec: str = "none"
+    quality: int = 90  # JPEG quality of colour images, 1-100
+    level: int = 1  # PNG compression level, 0-9 (1: fast, about as small as 3 on our frames)
+    depth_only: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """As written in a graph file (`graph_schema.parse_compression` reads it back)."""
+        out: dict[str, Any] = {"codec": self.codec, "level": self.level}
+        if self.codec == "jpeg":
+            out["quality"] = self.quality
+        return out | ({"depth_only": True} if self.depth_only else {})
+
+
+NONE = Compression()
+
+
 class CodecError(ValueError):
     """A payload that is not a message of this wire version."""
 
@@ -32,23 +59,33 @@ def _pad(n: int) -> int:
     return (-n) % _ALIGN
 
 
-def _compress(name: str, arr: np.ndarray, compression: str) -> tuple[bytes, str] | None:
+def _is_colour(arr: np.ndarray) -> bool:
+    return arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] == 3
+
+
+def _compress(arr: np.ndarray, c: Compression) -> tuple[bytes, str] | None:
     """Image arrays as PNG/JPEG bytes, or None to send raw."""
-    if compression == "none" or arr.ndim not in (2, 3):
+    if c.codec == "none" or arr.ndim not in (2, 3):
         return None
     import cv2
 
+    png = [cv2.IMWRITE_PNG_COMPRESSION, c.level]
     if arr.dtype == np.uint16 and arr.ndim == 2:
-        ok, buf = cv2.imencode(".png", arr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        ok, buf = cv2.imencode(".png", arr, png)
         return (buf.tobytes(), "png") if ok else None
-    if arr.dtype == np.uint8 and arr.ndim == 3 and arr.shape[2] == 3:
+    if _is_colour(arr):
         bgr = arr[..., ::-1]
-        if compression == "jpeg":
-            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        if c.codec == "jpeg":
+            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, c.quality])
             return (buf.tobytes(), "jpeg") if ok else None
-        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        ok, buf = cv2.imencode(".png", bgr, png)
         return (buf.tobytes(), "png") if ok else None
     return None
+
+
+def _left_out(f: dataclasses.Field, value: np.ndarray, c: Compression) -> bool:
+    """Whether `depth_only` leaves this array out: a colour image the message may lack."""
+    return c.depth_only and f.default is None and _is_colour(value)
 
 
 def _decompress(raw: memoryview, encoding: str) -> np.ndarray:
@@ -60,16 +97,22 @@ def _decompress(raw: memoryview, encoding: str) -> np.ndarray:
     return img[..., ::-1].copy() if img.ndim == 3 else img
 
 
-def encode(msg: Message, meta: dict[str, Any] | None = None, compression: str = "none") -> bytes:
-    """Serialise a message (plus runtime metadata such as capture time) to bytes."""
+def encode(
+    msg: Message, meta: dict[str, Any] | None = None, compression: Compression | str = NONE
+) -> bytes:
+    """Serialise a message (plus runtime metadata such as capture time) to bytes;
+    `compression` is a `Compression` or just a codec name."""
+    c = Compression(compression) if isinstance(compression, str) else compression
     fields: dict[str, Any] = {}
     arrays: dict[str, list[Any]] = {}
     buffers: list[bytes | memoryview] = []
     offset = 0
     for f in dataclasses.fields(msg):
         value = getattr(msg, f.name)
+        if isinstance(value, np.ndarray) and _left_out(f, value, c):
+            continue  # the field's default (None) stands in for it at the other end
         if isinstance(value, np.ndarray):
-            packed = _compress(f.name, value, compression)
+            packed = _compress(value, c)
             if packed is None:
                 data = np.ascontiguousarray(value)
                 raw: bytes | memoryview = data.data.cast("B") if data.size else b""

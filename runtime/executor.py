@@ -30,6 +30,7 @@ import zenoh
 from rvdslam.runtime import active, control, keys, telemetry
 from rvdslam.runtime.backlog import Backlog
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.codec import NONE
 from rvdslam.runtime.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from rvdslam.runtime.files import write_text_atomic
 from rvdslam.runtime.fingerprint import differences, fingerprint
@@ -178,7 +179,7 @@ class Executor:
                 port: Outlet(
                     self.data,
                     keys.data(self.opts.run_id, spec.name, port),
-                    spec.compress.get(port, "none"),
+                    spec.compress.get(port, NONE),
                     realtime=self._realtime_only(spec.name, port),
                 )
                 for port in spec.cls.outputs

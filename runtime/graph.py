@@ -23,8 +23,9 @@ import yaml
 from pydantic import ValidationError
 
 from rvdslam.runtime import yamlfile
-from rvdslam.runtime.codec import COMPRESSIONS
+from rvdslam.runtime.codec import Compression
 from rvdslam.runtime.graph_schema import (
+    COMPRESS_KEYS,
     MODES,
     NAME,
     NAME_RULE,
@@ -35,6 +36,7 @@ from rvdslam.runtime.graph_schema import (
     Lines,
     MachineEntry,
     NodeEntry,
+    parse_compression,
     parse_graph,
     parse_node,
 )
@@ -67,7 +69,7 @@ class NodeSpec:
     inputs: dict[str, InputSpec] = field(default_factory=dict)
     machine: str | None = None
     process: str | None = None
-    compress: dict[str, str] = field(default_factory=dict)
+    compress: dict[str, Compression] = field(default_factory=dict)
 
     def build(self, context: Any = None) -> Node:
         return self.cls(self.params, context=context)
@@ -112,7 +114,7 @@ class Graph:
                 if getattr(n, key):
                     entry[key] = getattr(n, key)
             if n.compress:
-                entry["compress"] = n.compress
+                entry["compress"] = {p: c.to_dict() for p, c in n.compress.items()}
             nodes[n.name] = entry
         out: dict[str, Any] = {"name": self.name, "mode": self.mode, "nodes": nodes}
         if self.outage_s:
@@ -449,14 +451,17 @@ class _Validator:
             return None
 
     def _compress(
-        self, name: str, cls: type[Node], raw: str | dict[str, str] | None, path: tuple[str, ...]
-    ) -> dict[str, str]:
+        self, name: str, cls: type[Node], raw: str | dict[str, Any] | None, path: tuple[str, ...]
+    ) -> dict[str, Compression]:
+        """Each output's compression: one for all outputs, or a mapping port -> one."""
         if raw is None:
             return {}
-        if isinstance(raw, str):
-            raw = {port: raw for port in cls.outputs}
+        per_port = isinstance(raw, dict) and not set(raw) <= set(COMPRESS_KEYS)
+        wanted = raw if per_port and isinstance(raw, dict) else dict.fromkeys(cls.outputs, raw)
         out = {}
-        for port, codec in raw.items():
+        for port, value in wanted.items():
+            fld = f"compress.{port}" if per_port else "compress"
+            parsed = parse_compression(value)
             if port not in cls.outputs:
                 self.add(
                     f"compress names unknown output {port!r}",
@@ -465,16 +470,10 @@ class _Validator:
                     path=(*path, "compress"),
                     hint=f"outputs: {', '.join(cls.outputs)}",
                 )
-            elif codec not in COMPRESSIONS:
-                self.add(
-                    f"unknown compression {codec!r}",
-                    node=name,
-                    fld=f"compress.{port}",
-                    path=(*path, "compress"),
-                    hint=f"use one of {', '.join(COMPRESSIONS)}",
-                )
+            elif isinstance(parsed, str):
+                self.add(parsed, node=name, fld=fld, path=(*path, "compress", str(port)))
             else:
-                out[port] = codec
+                out[port] = parsed
         return out
 
     def _wire(

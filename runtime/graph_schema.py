@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 from pydantic_core import ErrorDetails, PydanticCustomError
 
+from rvdslam.runtime.codec import COMPRESSIONS, Compression
 from rvdslam.runtime.registry import did_you_mean
 
 MODES = ("lossless", "realtime")
@@ -116,7 +117,42 @@ class NodeEntry(BaseModel):
     )
     machine: str | None = None
     process: Annotated[str, Field(pattern=r"^[A-Za-z_]\w*$")] | None = None
-    compress: str | dict[str, str] | None = None
+    compress: str | dict[str, Any] | None = None  # checked by `parse_compression`
+
+
+class CompressEntry(BaseModel):
+    """One output's compression as written: `{codec: jpeg, quality: 80}`, `{codec: png,
+    level: 3}`, `{depth_only: true}` (any codec), or just a codec name."""
+
+    model_config = _STRICT
+    codec: Literal["none", "png", "jpeg"] = "none"
+    quality: Annotated[int, Field(ge=1, le=100)] | None = None
+    level: Annotated[int, Field(ge=0, le=9)] | None = None
+    depth_only: bool = False
+
+
+COMPRESS_KEYS = tuple(CompressEntry.model_fields)
+
+
+def parse_compression(raw: Any) -> Compression | str:
+    """One output's `compress:` value as a `Compression`, or what is wrong with it."""
+    entry = {"codec": raw} if isinstance(raw, str) else raw
+    if not isinstance(entry, dict):
+        return f"expected a codec name or {{codec: ..., quality: ...}}, got {raw!r}"
+    try:
+        c = CompressEntry.model_validate(entry)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "extra_forbidden":
+            return f"unknown compression key {key!r} (valid keys: {', '.join(COMPRESS_KEYS)})"
+        if key == "codec":
+            return f"unknown compression {entry['codec']!r} (use one of {', '.join(COMPRESSIONS)})"
+        return f"{key}: {err['msg'].lower()}, got {err.get('input')!r}"
+    if c.quality is not None and c.codec != "jpeg":
+        return f"quality is for codec: jpeg, not {c.codec} (PNG takes level: 0-9)"
+    level = 1 if c.level is None else c.level
+    return Compression(c.codec, c.quality or 90, level, c.depth_only)
 
 
 class GraphFile(BaseModel):
@@ -234,7 +270,8 @@ def _node_issue(name: str, err: ErrorDetails, lines: Lines) -> GraphIssue:
         "params": "params must be a mapping of name: value",
         "machine": f"machine must be a name, got {value!r}",
         "process": f"process must be a simple name, got {value!r}",
-        "compress": "compress must be a codec name or a mapping port: codec",
+        "compress": "compress must be a codec name, {codec: ..., quality: ...} or a mapping "
+        "port: codec",
     }
     return _issue(messages.get(key, err["msg"]), lines, path, name, key)
 

@@ -1,4 +1,4 @@
-"""Link options in the graph file (`outage_s`, `keep_last`, ...): what `check` accepts, and the clear error,
+"""Link options in the graph file (`outage_s`, `keep_last`, `compress`): what `check` accepts, and the clear error,
 with the file line, of what it refuses."""
 
 from __future__ import annotations
@@ -6,11 +6,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
+from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.cli import main
+from rvdslam.runtime.codec import Compression, decode, encode
 from rvdslam.runtime.graph import load_graph
+from rvdslam.runtime.graph_schema import parse_compression
 from tests.conftest import read_summary, rvdslam
 
 GRAPH = """\
@@ -89,3 +93,73 @@ nodes:
     assert yaml.safe_load((out / "graph.yaml").read_text())["nodes"]["sink"]["inputs"] == {
         "frames": {"from": "cam/frames", "keep_last": 2}
     }
+
+
+def smooth_frame() -> RGBDFrame:
+    """A 512x424 frame with smooth colour and depth, as camera images mostly are."""
+    v, u = np.mgrid[0:424, 0:512]
+    color = np.stack([u / 2, v / 1.7, (u + v) / 3.7], axis=2).astype(np.uint8)
+    depth = (800 + u + 2 * v).astype(np.uint16)
+    return RGBDFrame(depth=depth, color=color, raw_color=color.copy(), fx=365.0)
+
+
+def size_and_decoded(frame: RGBDFrame, **options) -> tuple[int, RGBDFrame]:
+    payload = encode(frame, compression=Compression(**options))
+    decoded, _ = decode(payload)
+    assert isinstance(decoded, RGBDFrame)
+    np.testing.assert_array_equal(decoded.depth, frame.depth)  # depth is always exact
+    return len(payload), decoded
+
+
+def test_jpeg_quality_and_png_level_trade_bytes() -> None:
+    frame = smooth_frame()
+    low, coarse = size_and_decoded(frame, codec="jpeg", quality=30)
+    high, fine = size_and_decoded(frame, codec="jpeg", quality=95)
+    assert low < high
+    error = [np.abs(d.color.astype(int) - frame.color).mean() for d in (coarse, fine)]
+    assert error[1] < error[0]
+    fast, a = size_and_decoded(frame, codec="png", level=0)
+    small, b = size_and_decoded(frame, codec="png", level=9)
+    assert small < fast
+    np.testing.assert_array_equal(a.color, frame.color)  # PNG is lossless at any level
+    np.testing.assert_array_equal(b.color, frame.color)
+
+
+def test_depth_only_leaves_the_colour_out() -> None:
+    frame = smooth_frame()
+    raw, _ = size_and_decoded(frame)
+    size, decoded = size_and_decoded(frame, depth_only=True)
+    assert decoded.color is None and decoded.raw_color is None and decoded.fx == 365.0
+    assert size < raw * 0.3  # 217 KB of depth left of 868 KB
+    packed, decoded = size_and_decoded(frame, codec="png", depth_only=True)
+    assert decoded.color is None and packed < size
+
+
+def test_compress_options_are_read_and_written_back(tmp_path: Path) -> None:
+    options = "{codec: jpeg, quality: 70, depth_only: true}"
+    path = write(tmp_path)
+    path.write_text(path.read_text().replace("cam/frames}", f"cam/frames}}, compress: {options}"))
+    relay = load_graph(path).nodes["relay"]
+    assert relay.compress["frames"] == Compression("jpeg", 70, 1, True)
+    written = load_graph(path).to_dict()["nodes"]["relay"]["compress"]["frames"]
+    assert parse_compression(written) == Compression("jpeg", 70, 1, True)
+
+
+@pytest.mark.parametrize(
+    ("compress", "fragments"),
+    [
+        ("{codec: png, quality: 50}", ["relay.compress", "quality is for codec: jpeg, not png"]),
+        ("{codec: jpeg, quality: 0}", ["quality: input should be greater than or equal to 1"]),
+        ("{codec: webp}", ["unknown compression 'webp'", "none, png, jpeg"]),
+        ("{frames: {codec: jpeg, qualty: 5}}", ["relay.compress.frames", "key 'qualty'"]),
+        ("{frame: png}", ["compress names unknown output 'frame'", "outputs: frames, poses"]),
+        ("{level: 12}", ["level: input should be less than or equal to 9, got 12"]),
+    ],
+)
+def test_bad_compress_is_refused(tmp_path: Path, capsys, compress, fragments) -> None:
+    path = write(tmp_path)
+    path.write_text(path.read_text().replace("cam/frames}", f"cam/frames}}, compress: {compress}"))
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    for fragment in ["links.yaml:4", *fragments]:
+        assert fragment in err, err
