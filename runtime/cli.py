@@ -74,7 +74,10 @@ def _graph_args(p: argparse.ArgumentParser) -> None:
 
 def _endpoint_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--hosts", type=Path, help="YAML file: machine -> {listen: ENDPOINT, control: ENDPOINT}"
+        "--hosts",
+        type=Path,
+        help="YAML file: machine -> {listen: ENDPOINT, control: ENDPOINT, ca: FILE, cert: FILE, "
+        "key: FILE} (the files: mutual TLS, as with --certs)",
     )
     p.add_argument(
         "--listen",
@@ -289,12 +292,9 @@ def _endpoints(args: argparse.Namespace, graph: Graph) -> dict[str, Any]:
     }
     hosts: dict[str, Any] = dict(graph.machines)
     if args.hosts:
-        import yaml
+        from rvdslam.runtime.hosts import endpoints, load_hosts
 
-        try:
-            hosts.update(yaml.safe_load(args.hosts.read_text()) or {})
-        except (OSError, yaml.YAMLError) as exc:
-            raise SystemExit(f"error: hosts file {args.hosts}: {exc}") from exc
+        hosts.update(endpoints(load_hosts(args.hosts)))
     if args.machine and hosts and args.process is None:
         for name, h in hosts.items():
             h = h or {}
@@ -317,10 +317,15 @@ def _endpoints(args: argparse.Namespace, graph: Graph) -> dict[str, Any]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from rvdslam.runtime.executor import Executor, RunOptions
+    from rvdslam.runtime.hosts import HostsError
     from rvdslam.runtime.runs import attach_log, new_run_dir, save_resolved
 
     graph = _load(args)
-    endpoints = _endpoints(args, graph)
+    try:
+        endpoints = _endpoints(args, graph)
+    except HostsError as exc:
+        console.print(f"[red]error:[/] {escape(str(exc))}")
+        return EXIT_USAGE
     others = set(graph.machine_names()) - {args.machine}
     if (
         args.machine
@@ -352,6 +357,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out_dir=Path(out),
         security=security,
         certs=args.certs,
+        hosts=args.hosts,
         run_id=run_id_for(graph, args),
         machine=args.machine,
         process=args.process,
@@ -437,9 +443,18 @@ def run_security(
     args: argparse.Namespace, graph: Graph, endpoints: dict[str, list[str]]
 ) -> dict[str, Any]:
     """Zenoh TLS and access-control config for `--certs`; a warning for plain TCP off loopback."""
-    from rvdslam.runtime.security import CertError, plain_off_loopback, session_security
+    from rvdslam.runtime.hosts import load_hosts, tls_files
+    from rvdslam.runtime.security import (
+        CertError,
+        TlsFiles,
+        plain_off_loopback,
+        session_security,
+    )
 
-    if args.certs is None:
+    files = None
+    if args.hosts and args.machine:  # the TLS files of this machine, if the hosts file names them
+        files = tls_files(args.hosts, load_hosts(args.hosts), args.machine)
+    if args.certs is None and files is None:
         exposed = plain_off_loopback(endpoints["listen"] + endpoints["control_listen"])
         if exposed:
             log.warning(
@@ -451,7 +466,9 @@ def run_security(
     if not args.machine:
         raise ValueError("--certs needs --machine: the certificate is the machine's")
     try:
-        return session_security(args.certs, args.machine, graph)
+        where: Path | TlsFiles | None = args.certs or files
+        assert where is not None  # one of them, as checked above
+        return session_security(where, args.machine, graph)
     except CertError as exc:
         raise ValueError(str(exc)) from exc
 

@@ -60,6 +60,7 @@ class RunOptions:
     quiet: bool = False
     security: dict[str, Any] = field(default_factory=dict)  # Zenoh config: TLS, access control
     certs: Path | None = None  # where `security` came from, for the process groups
+    hosts: Path | None = None  # or the hosts file that named the TLS files
     graph_dir: Path | None = None  # the graph file's folder (a worker's graph is a copy)
 
 
@@ -337,6 +338,8 @@ class Executor:
                 cmd += ["--machine", self.opts.machine]
             if self.opts.certs:
                 cmd += ["--certs", str(self.opts.certs)]
+            if self.opts.hosts:
+                cmd += ["--hosts", str(self.opts.hosts.resolve())]
             self._children[group] = subprocess.Popen(cmd)
 
     def _wait_for_remote(self) -> bool:

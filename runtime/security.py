@@ -2,7 +2,8 @@
 
 `rvdslam certs init DIR` makes a CA (`ca.pem`, `ca.key`); `rvdslam certs issue DIR NAME` a key
 and certificate whose common name is NAME, for a machine of a graph or for an operator who may
-use `ctl` and `status`. `rvdslam run --certs DIR --machine M` then links with Zenoh's TLS
+use `ctl` and `status`. `rvdslam run --certs DIR --machine M` (or a hosts file naming the
+machine's files, `runtime.hosts`) then links with Zenoh's TLS
 transport, both sides presenting a certificate signed by the CA (`enable_mtls`): a process
 without one, or with one of another CA, never gets a link. Over those links Zenoh's
 `access_control` (default deny, subjects by certificate common name) lets each machine publish
@@ -20,6 +21,7 @@ import datetime
 import ipaddress
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -142,29 +144,72 @@ def issue(folder: Path, name: str, hosts: Sequence[str] = ()) -> Path:
     return _save(key, cert, cert_path, key_path)
 
 
-def tls_config(folder: Path, name: str) -> dict[str, Any]:
-    """Zenoh config entries for mutual TLS as `name` with the CA of `folder`."""
-    ca = folder / "ca.pem"
-    cert, key = _paths(folder, name)
+@dataclass(frozen=True)
+class TlsFiles:
+    """The CA certificate and one machine's (or operator's) certificate and key; `origin`
+    says where they were named (a hosts file), None for a folder of `rvdslam certs`."""
+
+    ca: Path
+    cert: Path
+    key: Path
+    origin: str | None = None
+
+
+def _files(where: Path | TlsFiles, name: str) -> TlsFiles:
+    if isinstance(where, TlsFiles):
+        return where
+    cert, key = _paths(where, name)
+    return TlsFiles(where / "ca.pem", cert, key)
+
+
+def _missing(where: Path | TlsFiles, path: Path, what: str, name: str) -> CertError:
+    if isinstance(where, TlsFiles):
+        return CertError(f"{path}: {what} is missing (named for {name!r} in {where.origin})")
+    folder = where
+    how = "init" if path == folder / "ca.pem" else "issue"
+    return CertError(
+        f"{path}: {what} is missing; make it with: rvdslam certs {how} {folder}"
+        + ("" if how == "init" else f" {name}")
+    )
+
+
+def _check_common_name(cert: Path, name: str) -> None:
+    """A certificate for another machine would link, then be denied topic by topic by the
+    access control: say so at start instead."""
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    try:
+        subject = x509.load_pem_x509_certificate(cert.read_bytes()).subject
+    except ValueError as exc:
+        raise CertError(f"{cert}: not a PEM certificate ({exc})") from exc
+    names = [str(a.value) for a in subject.get_attributes_for_oid(NameOID.COMMON_NAME)]
+    if name not in names:
+        raise CertError(
+            f"{cert}: a certificate for {', '.join(names) or 'nobody'}, not for {name!r}; "
+            f"give {name!r} its own (rvdslam certs issue DIR {name})"
+        )
+
+
+def tls_config(where: Path | TlsFiles, name: str) -> dict[str, Any]:
+    """Zenoh config entries for mutual TLS as `name`: the files of a `rvdslam certs` folder,
+    or those a hosts file names."""
+    files = _files(where, name)
     for path, what in (
-        (ca, "the CA certificate"),
-        (cert, f"{name}'s certificate"),
-        (key, "its key"),
+        (files.ca, "the CA certificate"),
+        (files.cert, f"{name}'s certificate"),
+        (files.key, "its key"),
     ):
         if not path.is_file():
-            raise CertError(
-                f"{path}: {what} is missing; make it with: rvdslam certs "
-                + ("init" if path == ca else "issue")
-                + f" {folder}"
-                + ("" if path == ca else f" {name}")
-            )
+            raise _missing(where, path, what, name)
+    _check_common_name(files.cert, name)
     tls = "transport/link/tls/"
     return {
-        tls + "root_ca_certificate": str(ca.resolve()),
-        tls + "listen_private_key": str(key.resolve()),
-        tls + "listen_certificate": str(cert.resolve()),
-        tls + "connect_private_key": str(key.resolve()),
-        tls + "connect_certificate": str(cert.resolve()),
+        tls + "root_ca_certificate": str(files.ca.resolve()),
+        tls + "listen_private_key": str(files.key.resolve()),
+        tls + "listen_certificate": str(files.cert.resolve()),
+        tls + "connect_private_key": str(files.key.resolve()),
+        tls + "connect_certificate": str(files.cert.resolve()),
         tls + "enable_mtls": True,
         tls + "verify_name_on_connect": False,
     }
@@ -299,7 +344,9 @@ _ALL_MESSAGES = [
 ]
 
 
-def session_security(folder: Path, name: str, graph: Graph | None = None) -> dict[str, Any]:
+def session_security(
+    folder: Path | TlsFiles, name: str, graph: Graph | None = None
+) -> dict[str, Any]:
     """Zenoh config for a process of machine `name` (with the graph's access control) or for
     an operator's tool (graph None: TLS only; the machines decide what it may do)."""
     conf = tls_config(folder, name)
