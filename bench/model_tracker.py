@@ -2,14 +2,17 @@
 
 On the same frames in one run, each tracker's ATE, RPE (1 frame), end drift and rate:
 
-- `model_tracker` with `method: icp` and `method: difodo` (ours, TsdfVolume underneath);
+- `model_tracker` with `method: icp` and `method: difodo` (ours, TsdfVolume underneath), with
+  its defaults and, as `..._before`, with the settings before issue 18 (`downsample: 1`,
+  `integrate_every: 1`: raycast, align and fuse every frame at full resolution);
 - Open3D's own `t.pipelines.slam.Model` loop, as its dense_slam example runs it
   (`track_frame_to_model` against the previous `synthesize_model_frame`, `update_frame_pose`,
   `integrate`), with the same voxel size, truncation, block resolution and depth range;
 - the frame-to-frame trackers `difodo` and `rgbd_odometry` (PointToPlane).
 
 Ratios are against Open3D's SLAM: `ATE x r` is Open3D's ATE / ours (> 1: ours more accurate),
-`Hz x r` ours / Open3D's (> 1: ours faster). Sources: the shipped 60-frame arc
+`Hz x r` ours / Open3D's (> 1: ours faster). Rates: `rate` frames per CPU second of the
+process (what another load on the machine cannot lower much), `rate_wall` per second. Sources: the shipped 60-frame arc
 (`recordings/scenario-arc`, box-filtered with v_max 380), redkitchen-50 (640x480, a whole
 room), or `--source scenario`: the thesis's scenario rendered in memory (2 deg/s, `--degrees`
 of spin, every `--stride`-th frame).
@@ -21,6 +24,7 @@ of spin, every `--stride`-th frame).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -108,9 +112,12 @@ def trackers(a: argparse.Namespace) -> dict[str, Callable]:
         "depth_max": a.depth_max,
         "color": False,
     }
+    before = {"downsample": 1, "integrate_every": 1, **volume}
     return {
         "open3d_slam": open3d_slam,
+        "model_tracker_icp_before": node_runner(lambda: ModelTracker(method="icp", **before)),
         "model_tracker_icp": node_runner(lambda: ModelTracker(method="icp", **volume)),
+        "model_tracker_difodo_before": node_runner(lambda: ModelTracker(method="difodo", **before)),
         "model_tracker_difodo": node_runner(lambda: ModelTracker(method="difodo", **volume)),
         "difodo": node_runner(lambda: Difodo()),
         "rgbd_odometry": node_runner(lambda: RgbdOdometry(method="PointToPlane")),
@@ -142,9 +149,10 @@ def main() -> None:
             if a.only and name not in a.only:
                 continue
             run(frames[:2], a)  # warm-up (numba kernels, Open3D allocations)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             est = np.array(run(frames, a))
-            hz = len(frames) / (time.perf_counter() - t0)
+            hz = len(frames) / (time.process_time() - c0)
+            hz_wall = len(frames) / (time.perf_counter() - t0)
             ate = metrics.ate(ref, est).trans_m.rmse
             rpe = metrics.rpe(ref, est, delta=1)
             drift = metrics.end_drift(ref, est).trans_m
@@ -160,6 +168,8 @@ def main() -> None:
             )
             goal = "15 Hz" if name.startswith("model_tracker") else None
             figure(f"{tag}.rate", hz, "Hz", hz / peer["hz"] if vs else None, vs, goal)
+            figure(f"{tag}.rate_wall", hz_wall, "Hz")
+        print(f"# load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
 
 
 if __name__ == "__main__":

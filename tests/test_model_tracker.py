@@ -93,9 +93,11 @@ def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
     assert tracker.summary()["frames_fused"] == 60
 
 
-# 10 mm voxels keep it fast (a whole room at 640x480). Measured: icp ATE 7.2 mm, RPE 2.3 mm
-# 0.09 deg, end drift 19 mm; difodo ATE 5.3 mm, RPE 2.6 mm 0.09 deg, end drift 23 mm (over
-# 0.25 m and 32 deg of camera motion). Open3D SLAM at 5 mm: ATE 5.5 mm, end drift 32 mm.
+# 10 mm voxels keep it fast (a whole room at 640x480), with the 'auto' settings for 640
+# wide (track at 160x120, fuse every 2nd frame). Measured: icp ATE 6.5 mm, RPE 2.2 mm
+# 0.08 deg, end drift 16 mm; difodo ATE 5.6 mm, RPE 2.2 mm 0.08 deg, end drift 22 mm (over
+# 0.25 m and 32 deg of camera motion; at full resolution, every frame fused: icp 7.2 mm,
+# difodo 5.3 mm). Open3D SLAM at 5 mm: ATE 5.5 mm, end drift 32 mm.
 KITCHEN_CASES = {
     "icp": ({"method": "icp"}, 0.011, 0.0035, 0.03),
     "difodo": ({"method": "difodo"}, 0.008, 0.004, 0.035),
@@ -114,6 +116,7 @@ def test_kitchen_accuracy(kitchen: list[RGBDFrame], case: str) -> None:
         f"kitchen {case}: ATE {ate * 1e3:.2f} mm RPE {rpe_t * 1e3:.2f} mm {rpe_r:.3f} deg drift {drift * 1e3:.1f} mm"
     )
     assert ate < ate_max and rpe_t < rpe_t_max and drift < drift_max
+    assert tracker.summary()["frames_fused"] == 25  # every 2nd of 50 (auto at 640 wide)
 
 
 def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:

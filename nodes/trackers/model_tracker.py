@@ -16,7 +16,11 @@ previous, noisy frame. Two aligners, chosen by `method`:
 
 Only the bounding box of the frame's valid depth is raycast, aligned and fused (a
 box-filtered frame is mostly empty), in sizes that are multiples of 8, which Open3D's ray
-caster needs. No photometric term yet: depth only.
+caster needs. Two knobs trade work for nothing measurable (AUTO_SETTINGS, by image width):
+`downsample` raycasts and aligns at every n-th pixel (the frame subsampled the same way), and
+`integrate_every` fuses every n-th tracked frame (the others are tracked against the model,
+not fused into it). No photometric term yet: depth only. `summary()` has the CPU time of
+raycast, alignment and integration per frame.
 
 The TSDF work (integration, raycasting, meshing) is `rvdslam.nodes.lib.tsdf_volume.TsdfVolume`, the
 same code as the `tsdf` mapper node, so this one node serves as tracker and mapper.
@@ -27,7 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, NamedTuple
 
 import cv2
 import numpy as np
@@ -47,6 +51,27 @@ if TYPE_CHECKING:
 RAYCAST_STEP = 8  # Open3D's ray caster needs image sizes in multiples of this [px]
 
 
+class _Auto(NamedTuple):
+    """Settings in force for one image width ('auto' resolved)."""
+
+    downsample: int
+    integrate_every: int
+
+
+# (smallest image width, settings), widest first. Measured on redkitchen-50 (640x480, 50
+# frames, 5 mm voxels, 8^3 blocks; rates per CPU second at load average 14 on 2 cores, so low
+# bounds), downsample / integrate_every: difodo 1/1 ATE 5.54 mm at 2.9 Hz (raycast 197 ms,
+# align 44, integrate 105 per frame), 2/1 5.50 mm at 5.2 Hz, 4/1 5.46 mm at 6.9 Hz, 4/2 5.51
+# mm at 9.5 Hz, 4/3 5.62 mm at 10.7 Hz, 2/2 5.74, 2/3 5.95, 2/4 6.05 mm; icp 1/1 7.35 mm at 2.8
+# Hz, 4/1 7.45, 4/2 6.50 mm at 9.4 Hz, 2/3 6.35 mm. Tracking at 160x120 costs nothing there;
+# fusing every 2nd frame halves the integration (about 95 ms a frame whatever the block size).
+# The scenario (512x424, box-filtered) keeps every pixel and every frame, as it was measured.
+AUTO_SETTINGS: tuple[tuple[int, _Auto], ...] = (
+    (600, _Auto(4, 2)),
+    (0, _Auto(1, 1)),
+)
+
+
 @dataclass
 class _Window:
     """The part of a frame that is tracked and fused: rows v0:v1, columns u0:u1, with the
@@ -58,6 +83,14 @@ class _Window:
     u1: int
     intrinsics: Intrinsics
     valid: int = 0
+    scale: int = 1  # raycast and align at every `scale`-th pixel of the window
+
+    @property
+    def track_intrinsics(self) -> Intrinsics:
+        """Intrinsics of the window subsampled by `scale`: pixel (v, u) sits on (s v, s u)."""
+        s = self.scale
+        fx, fy, cx, cy = self.intrinsics
+        return fx / s, fy / s, cx / s, cy / s
 
     @property
     def width(self) -> int:
@@ -69,6 +102,10 @@ class _Window:
 
     def crop(self, image: np.ndarray) -> np.ndarray:
         return image[self.v0 : self.v1, self.u0 : self.u1]
+
+    def track(self, image: np.ndarray) -> np.ndarray:
+        """The window at the tracking resolution (every `scale`-th pixel)."""
+        return self.crop(image)[:: self.scale, :: self.scale]
 
 
 def _span(lo: int, hi: int, margin: int, step: int, size: int) -> tuple[int, int]:
@@ -116,8 +153,15 @@ class ModelTrackerParams(TrackerParams, VolumeParams):
     )
     depth_huber_delta: float = Field(0.02, gt=0, description="icp: Huber threshold on depth [m]")
     difodo_levels: int = Field(4, ge=1, le=8, description="difodo: coarse-to-fine levels [1]")
-    difodo_downsample: int = Field(
-        1, ge=1, le=8, description="difodo: take every n-th pixel before the pyramid [px]"
+    downsample: Annotated[int, Field(ge=1, le=8)] | Literal["auto"] = Field(
+        "auto",
+        description="raycast and align at every n-th pixel (2: 640x480 -> 320x240), 1-8;"
+        " auto: by image width (AUTO_SETTINGS) [px]",
+    )
+    integrate_every: Annotated[int, Field(ge=1, le=30)] | Literal["auto"] = Field(
+        "auto",
+        description="fuse every n-th tracked frame into the model, 1-30; auto: by image"
+        " width (AUTO_SETTINGS) [frames]",
     )
     raycast_weight: float = Field(
         3.0,
@@ -173,7 +217,7 @@ class ModelTracker(Tracker):
         self.difodo = (
             Difodo(
                 ctf_levels=p.difodo_levels,
-                downsample=p.difodo_downsample,
+                downsample=1,  # the raycast and the frame come subsampled (`downsample`)
                 occlusion_slope=4.0,  # what model_tracker's figures were measured with
                 max_depth=p.depth_max,
                 max_jump_m=p.max_jump_m,
@@ -184,6 +228,7 @@ class ModelTracker(Tracker):
         )
         self.meshes_emitted = 0
         self.frames_fused = 0
+        self._unfused = 0  # frames tracked since the last fused one
         self._since_mesh = 0
         self._last = (0, 0.0)  # seq and stamp of the last fused frame
         self.timing = {"raycast": 0.0, "align": 0.0, "integrate": 0.0}
@@ -200,21 +245,23 @@ class ModelTracker(Tracker):
             return Motion(np.eye(4), quality=1.0, pending=window)
         velocity = self.velocity if p.prediction == "constant_velocity" else np.eye(4)
         T_pred = self.T_map_camera @ velocity
-        t0 = time.perf_counter()
+        t0 = time.thread_time()  # CPU time: what a shared machine cannot inflate
         # Voxels seen fewer times than `raycast_weight` are not trusted, but the first frames
         # must see something: the threshold grows with the frames fused (as Open3D's SLAM).
         self.volume.weight_threshold = min(float(self.volume.frames_integrated), p.raycast_weight)
-        view = self.volume.raycast(T_pred, window.intrinsics, window.width, window.height)
+        s = window.scale
+        view = self.volume.raycast(
+            T_pred, window.track_intrinsics, window.width // s, window.height // s
+        )
         self.volume.weight_threshold = p.weight_threshold
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         self.timing["raycast"] += t1 - t0
-        if np.count_nonzero(view.depth) < max(p.min_valid_fraction * window.valid, 1):
+        if np.count_nonzero(view.depth) < max(p.min_valid_fraction * window.valid / s**2, 1):
             return Motion(None, quality=0.0)
-        depth = window.crop(frame.depth)
-        icp = p.method == "icp"
-        align = self._icp if icp else self._difodo
+        depth = window.track(frame.depth)
+        align = self._icp if p.method == "icp" else self._difodo
         result = align(depth, frame, view, window)
-        self.timing["align"] += time.perf_counter() - t1
+        self.timing["align"] += time.thread_time() - t1
         if result.T_prev_curr is None:
             return result
         # T_last_curr = T_last_pred @ T_pred_curr
@@ -231,8 +278,8 @@ class ModelTracker(Tracker):
         # map at (u // 8, v // 8): a size not a multiple of 8 reads past that map, and rays
         # then march for minutes (seen here: a 240x180 window hung). Multiples of 8 it is.
         levels = len(p.icp_iterations) if p.method == "icp" else p.difodo_levels
-        pyramid = 2 ** (levels - 1) * (1 if p.method == "icp" else p.difodo_downsample)
-        step = math.lcm(pyramid, RAYCAST_STEP)
+        scale = self._auto(frame.width).downsample
+        step = scale * math.lcm(2 ** (levels - 1), RAYCAST_STEP)
         h, w = frame.depth.shape
         if not p.roi:
             rows, cols, margin = np.array([0, h - 1]), np.array([0, w - 1]), 0
@@ -241,7 +288,16 @@ class ModelTracker(Tracker):
         v0, v1 = _span(rows[0], rows[-1] + 1, margin, step, h)
         u0, u1 = _span(cols[0], cols[-1] + 1, margin, step, w)
         intrinsics = (frame.fx, frame.fy, frame.cx - u0, frame.cy - v0)
-        return _Window(v0, v1, u0, u1, intrinsics, int(np.count_nonzero(valid)))
+        return _Window(v0, v1, u0, u1, intrinsics, int(np.count_nonzero(valid)), scale)
+
+    def _auto(self, width: int) -> _Auto:
+        """The params with every 'auto' replaced by the AUTO_SETTINGS row for this width."""
+        p = self.params
+        auto = next(row for min_width, row in AUTO_SETTINGS if width >= min_width)
+        return _Auto(
+            auto.downsample if p.downsample == "auto" else p.downsample,
+            auto.integrate_every if p.integrate_every == "auto" else p.integrate_every,
+        )
 
     def _icp(self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window) -> Motion:
         """T_pred_curr by projective point-to-plane ICP of the frame (source) onto the raycast
@@ -257,7 +313,7 @@ class ModelTracker(Tracker):
         # (depth-aware) and taking normals from the smoothed surface removed most of the bias
         # this left in the alignment (measured on the scenario: see the tests).
         model = _smooth_depth(view.depth, p.depth_diff)
-        fx, fy, cx, cy = window.intrinsics
+        fx, fy, cx, cy = window.track_intrinsics
         T = o3c.Tensor(np.eye(4))
         levels = len(p.icp_iterations)
         result = None
@@ -285,7 +341,7 @@ class ModelTracker(Tracker):
         except RuntimeError:  # degenerate system (too few correspondences)
             return Motion(None, quality=0.0)
         # Open3D divides the inliers by every pixel of the image: count valid ones instead
-        fitness = float(result.fitness) * z.size / max(window.valid, 1)
+        fitness = float(result.fitness) * z.size / max(np.count_nonzero(depth), 1)
         if fitness < p.min_fitness:
             return Motion(None, quality=fitness)
         return Motion(T.numpy(), quality=fitness)
@@ -294,7 +350,7 @@ class ModelTracker(Tracker):
         self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window
     ) -> Motion:
         """T_pred_curr by DIFODO with the raycast (in metres) as the previous depth image."""
-        fx, fy, cx, cy = window.intrinsics
+        fx, fy, cx, cy = window.track_intrinsics
         k = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
         # The raycast is at the prediction: the expected correction is zero (the default
         # prior), so DIFODO's velocity filter leans poorly constrained directions towards it.
@@ -309,7 +365,12 @@ class ModelTracker(Tracker):
             self.velocity = np.eye(4)
             return
         self.velocity = motion.T_prev_curr
-        t0 = time.perf_counter()
+        self._unfused += 1
+        every = self._auto(frame.width).integrate_every
+        if self.volume.frames_integrated and self._unfused < every:
+            return  # tracked against the model, not fused into it
+        self._unfused = 0
+        t0 = time.thread_time()
         # Fusing the window is fusing the frame: voxels outside it project onto no depth.
         w = motion.pending
         color = frame.color if self.params.color else None
@@ -320,7 +381,7 @@ class ModelTracker(Tracker):
         self.volume.integrate(
             w.crop(frame.depth), color, w.intrinsics, self.T_map_camera, frame.depth_scale
         )
-        self.timing["integrate"] += time.perf_counter() - t0
+        self.timing["integrate"] += time.thread_time() - t0
         self.frames_fused += 1
         self._since_mesh += 1
         self._last = (frame.seq, frame.stamp)
