@@ -1,6 +1,6 @@
 """The chaser-ground link: bytes per second per link with and without compression, and a split
 run through a radio link (Toxiproxy: 20 Mbit/s, 100 ms each way with jitter) in realtime and
-lossless mode, the ground in a network namespace of its own.
+lossless mode and with a 10 s outage, the ground in a network namespace of its own.
 
 Compression: the 60 frames of recordings/scenario-arc (512x424, the reference scenario),
 encoded as on the wire (`runtime.codec`) under each `compress:` option (codec, JPEG quality,
@@ -23,8 +23,9 @@ import numpy as np
 from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.codec import Compression, encode
+from tests import test_link_outage as outage
 from tests import toxiproxy
-from tests.test_link_radio import RATE, run_over_radio
+from tests.test_link_radio import RATE, run_over_radio, run_split
 
 RECORDING = REPO / "recordings" / "scenario-arc"
 KINECT_HZ = 15.0
@@ -78,6 +79,56 @@ def compression() -> None:
         )
 
 
+def radio_runs(ns: toxiproxy.Namespace | None, tp: toxiproxy.Toxiproxy) -> None:
+    """Realtime and lossless frames over the radio link."""
+    for mode, count in (("realtime", 150), ("lossless", 60)):
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_over_radio(Path(tmp), (ns, tp), count, mode)
+        cam = r["chaser"]["nodes"]["cam"]
+        link = r["ground"]["nodes"]["sink"]["links"]["frames"]
+        poses = r["ground"]["nodes"]["traj"]["links"]["poses"]
+        mem = r["chaser"]["processes"]["main"]
+        figure(f"radio {mode}: chaser sensor rate", cam["rate_hz"], "Hz", goal=f"{RATE:g}")
+        figure(f"radio {mode}: poses at the ground", poses["received"], "of", goal=str(count))
+        figure(f"radio {mode}: frames at the ground", link["received"], "of", goal=str(count))
+        figure(f"radio {mode}: frames dropped, counted", link["dropped"], "frames")
+        figure(
+            f"radio {mode}: chaser memory growth",
+            mem["rss_peak_mb"] - mem["rss_start_mb"],
+            "MB",
+        )
+
+
+def outage_run(ns: toxiproxy.Namespace | None, tp: toxiproxy.Toxiproxy, silent: bool) -> None:
+    """The radio link down for 10 s in a 20 s run (`tests/test_link_outage.py`'s graph): cut,
+    or `silent` (connections held open, every byte dropped)."""
+    count = int(20 * outage.RATE)
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run_split(
+            Path(tmp),
+            (ns, tp),
+            outage.graph(count, 20),
+            f"bench-outage-{int(silent)}",
+            radio=True,
+            during=outage.outage(outage.OUTAGE_S, silent),
+        )
+    codes = r["codes"]
+    cam = r["chaser"]["nodes"]["cam"]
+    poses = r["ground"]["nodes"]["traj"]["links"]["poses"]
+    frames = r["ground"]["nodes"]["sink"]["links"]["frames"]
+    kept = r["chaser"]["nodes"]["relay"]["backlog"]["poses"]
+    mem = r["chaser"]["processes"]["main"]
+    label = f"{'silent' if silent else 'cut'} {outage.OUTAGE_S:g} s (radio)"
+    figure(f"{label}: exit code chaser", codes["chaser"], "", goal="0")
+    figure(f"{label}: exit code ground", codes["ground"], "", goal="0")
+    figure(f"{label}: chaser sensor rate", cam["rate_hz"], "Hz", goal=f"{outage.RATE:g}")
+    figure(f"{label}: poses at the ground", poses["received"], "of", goal=str(count))
+    figure(f"{label}: frames dropped, counted", frames["dropped"], "of", goal=str(count))
+    figure(f"{label}: poses held for the link", kept["held"], "poses")
+    figure(f"{label}: backlog peak", kept["peak_kept_bytes"] / 1e3, "KB", goal="< 64 MB bound")
+    figure(f"{label}: chaser memory growth", mem["rss_peak_mb"] - mem["rss_start_mb"], "MB")
+
+
 def radio() -> None:
     try:
         toxiproxy.server_binary()
@@ -90,22 +141,9 @@ def radio() -> None:
         ns = None  # all on loopback: the proxy is still the only route
     tp = toxiproxy.Toxiproxy(ns)
     try:
-        for mode, count in (("realtime", 150), ("lossless", 60)):
-            with tempfile.TemporaryDirectory() as tmp:
-                r = run_over_radio(Path(tmp), (ns, tp), count, mode)
-            cam = r["chaser"]["nodes"]["cam"]
-            link = r["ground"]["nodes"]["sink"]["links"]["frames"]
-            poses = r["ground"]["nodes"]["traj"]["links"]["poses"]
-            mem = r["chaser"]["processes"]["main"]
-            figure(f"radio {mode}: chaser sensor rate", cam["rate_hz"], "Hz", goal=f"{RATE:g}")
-            figure(f"radio {mode}: poses at the ground", poses["received"], "of", goal=str(count))
-            figure(f"radio {mode}: frames at the ground", link["received"], "of", goal=str(count))
-            figure(f"radio {mode}: frames dropped, counted", link["dropped"], "frames")
-            figure(
-                f"radio {mode}: chaser memory growth",
-                mem["rss_peak_mb"] - mem["rss_start_mb"],
-                "MB",
-            )
+        radio_runs(ns, tp)
+        for silent in (False, True):
+            outage_run(ns, tp, silent)
     finally:
         tp.close()
         if ns is not None:

@@ -37,8 +37,10 @@ nodes:
 """
 
 
-def outage(down_s: float | None):
-    """Once the ground has written 30 poses, take the link down for `down_s` (None: for good)."""
+def outage(down_s: float | None, silent: bool = False):
+    """Once the ground has written 30 poses, take the link down for `down_s` (None: for good):
+    cut (the proxy disabled), or `silent` (Toxiproxy's timeout toxic: connections stay open,
+    every byte is dropped, so only Zenoh's lease notices)."""
 
     def during(tp: toxiproxy.Toxiproxy, proxies: list[str], outs: dict[str, Path]) -> None:
         trajectory = outs["ground"] / "trajectory.txt"
@@ -47,14 +49,24 @@ def outage(down_s: float | None):
             if trajectory.exists() and len(trajectory.read_text().splitlines()) > 30:
                 break
             time.sleep(0.1)
-        for p in proxies:
-            tp.enable(p, False)
+        set_link(tp, proxies, up=False, silent=silent)
         if down_s is not None:
             time.sleep(down_s)
-            for p in proxies:
-                tp.enable(p, True)
+            set_link(tp, proxies, up=True, silent=silent)
 
     return during
+
+
+def set_link(tp: toxiproxy.Toxiproxy, proxies: list[str], up: bool, silent: bool) -> None:
+    for p in proxies:
+        if not silent:
+            tp.enable(p, up)
+            continue
+        for stream in ("upstream", "downstream"):
+            if up:
+                tp.remove_toxic(p, "timeout", stream)
+            else:
+                tp.toxic(p, "timeout", stream, timeout=0)
 
 
 def test_an_outage_within_outage_s_loses_no_pose(tmp_path: Path, proxy_server) -> None:

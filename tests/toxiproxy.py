@@ -125,6 +125,10 @@ class Toxiproxy:
             {"name": f"{kind}_{stream}", "type": kind, "stream": stream, "attributes": attributes},
         )
 
+    def remove_toxic(self, proxy: str, kind: str, stream: str = "upstream") -> None:
+        """Take off a toxic that `toxic` added."""
+        self._call("DELETE", f"/proxies/{proxy}/toxics/{kind}_{stream}")
+
     def enable(self, proxy: str, enabled: bool) -> None:
         """Take the link down (every connection cut, none accepted) or bring it back."""
         self._call("POST", f"/proxies/{proxy}", {"enabled": enabled})
