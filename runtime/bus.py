@@ -26,9 +26,12 @@ import numpy as np
 import zenoh
 
 from rvdslam.runtime.backlog import Backlog
-from rvdslam.runtime.codec import NONE, Compression, encode, encode_control
+from rvdslam.runtime.codec import NONE, Compression, encode_control, pack
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.screen import EOS, Screen
+from rvdslam.runtime.shm import ShmWriter
+
+_SHM_SESSIONS: set[str] = set()  # Zenoh ids of this process's sessions with shared memory on
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
@@ -57,7 +60,10 @@ def open_session(
     conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
     for path, value in (security or {}).items():
         conf.insert_json5(path, json.dumps(value))
-    return zenoh.open(conf)
+    session = zenoh.open(conf)
+    if shm:
+        _SHM_SESSIONS.add(str(session.zid()))
+    return session
 
 
 @dataclass
@@ -105,7 +111,10 @@ class Outlet:
 
     `realtime`: every remote consumer keeps the newest only, so when the link is saturated
     (a radio link) Zenoh drops samples rather than blocking the producer, and they go at a
-    lower priority than lossless outputs (poses, status), which overtake them.
+    lower priority than lossless outputs (poses, status), which overtake them. Samples are
+    `express` (sent at once, not held to fill a batch: a message here is a whole frame or
+    pose, never a stream of tiny ones), and on a session with shared memory large payloads
+    are written into it (`runtime.shm`).
     """
 
     def __init__(
@@ -125,11 +134,13 @@ class Outlet:
             else zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA_LOW if realtime else zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
+            express=True,
         )
+        self._shm = ShmWriter() if str(session.zid()) in _SHM_SESSIONS else None
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down
 
-    def _put(self, payload: bytes) -> None:
+    def _put(self, payload: bytes | zenoh.ZBytes) -> None:
         # names this publisher as the source: consumers take data from their producer only
         self._pub.put(payload, source_info=zenoh.SourceInfo(self._pub.id, self.sent))
 
@@ -146,7 +157,8 @@ class Outlet:
 
     def publish(self, msg: Message, meta: dict[str, Any]) -> None:
         """Put one message on the wire for the consumers in other processes."""
-        self._put(encode(msg, meta, self.compression))
+        packed = pack(msg, meta, self.compression)
+        self._put(packed.to_bytes() if self._shm is None else self._shm.payload(packed))
 
     def send_eos(self) -> None:
         if self.backlog is not None:  # what waited for the link goes before the end of stream
