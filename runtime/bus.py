@@ -111,10 +111,11 @@ class Outlet:
 
     `realtime`: every remote consumer keeps the newest only, so when the link is saturated
     (a radio link) Zenoh drops samples rather than blocking the producer, and they go at a
-    lower priority than lossless outputs (poses, status), which overtake them. Samples are
-    `express` (sent at once, not held to fill a batch: a message here is a whole frame or
-    pose, never a stream of tiny ones), and on a session with shared memory large payloads
-    are written into it (`runtime.shm`).
+    lower priority than lossless outputs (poses, status), which overtake them. On a session
+    with shared memory (one host) large payloads are written into it (`runtime.shm`) and
+    samples are `express`: each sent at once rather than batched with others. Not across
+    machines: on a saturated radio link express poses, one batch each, held the camera at
+    20 Hz instead of 30 (tests/test_link_radio.py).
     """
 
     def __init__(
@@ -127,6 +128,7 @@ class Outlet:
         self.key = key
         self.compression = compression
         self._session = session
+        local = str(session.zid()) in _SHM_SESSIONS  # this host only: shared memory is on
         self._pub = session.declare_publisher(
             key,
             congestion_control=zenoh.CongestionControl.DROP
@@ -134,9 +136,9 @@ class Outlet:
             else zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA_LOW if realtime else zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
-            express=True,
+            express=local,
         )
-        self._shm = ShmWriter() if str(session.zid()) in _SHM_SESSIONS else None
+        self._shm = ShmWriter() if local else None
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down
 
