@@ -69,18 +69,18 @@ class Backlog:
         self.peak_bytes = 0
         self.outages = 0  # how many times the link was found down
         self.held = 0  # messages published late, after waiting for the link (replays too)
-        self.undelivered = 0  # messages still waiting when the link was given up
 
     def send(self, msg: Message, meta: dict[str, Any]) -> None:
         """Publish now if the link is up (after what waited), else keep it for later."""
         item = _Kept(msg, meta, message_bytes(msg))
+        if not self._matched():
+            self._go_down()
+            self._make_room(item.size)  # returns early if the link comes back meanwhile
         if self._matched():
             self._down = False
             self._flush()
             self._publish_one(item)
         else:
-            self._go_down()
-            self._make_room(item.size)
             self._waiting.append(item)
             self._bytes += item.size
         self.peak_bytes = max(self.peak_bytes, self._bytes)
@@ -94,15 +94,15 @@ class Backlog:
                 time.sleep(_POLL_S)
 
     def close(self) -> None:
-        """Give the link up: a waiting producer goes on, what waited is counted undelivered."""
+        """Give the link up: a waiting producer goes on, what waits is counted undelivered."""
         self._closed = True
-        self.undelivered = len(self._waiting)
 
     def stats(self) -> dict[str, int]:
         return {
             "outages": self.outages,
             "held": self.held,
-            "undelivered": self.undelivered,
+            # what the link never carried because it was given up (0 while it is not)
+            "undelivered": len(self._waiting) if self._closed else 0,
             "peak_kept_bytes": self.peak_bytes,
         }
 
@@ -119,11 +119,9 @@ class Backlog:
 
     def _make_room(self, size: int) -> None:
         """Drop replay copies, then wait for the link, until `size` more bytes fit."""
-        while self._bytes + size > self.budget and not self._closed:
+        while self._bytes + size > self.budget and not self._closed and not self._matched():
             if self._waiting and self._waiting[0].meta.get("replay"):
                 self._bytes -= self._waiting.popleft().size
-            elif self._matched():
-                self._flush()
             elif not self._waiting:
                 return  # one message bigger than the budget: kept all the same
             else:
