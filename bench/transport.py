@@ -2,6 +2,10 @@
 across processes, against dora-rs on the same frames in the same run (`bench/dora_peer.py`),
 and the runtime's overhead against calling the same nodes in a plain loop.
 
+Across processes raw Zenoh runs in the same run as the floor: a bytes put of the same frame,
+its callback copying the payload out (zenoh-python has no buffer view), no codec, no screen
+and no hand-off to a node's thread. CPU time of both processes is reported per frame.
+
     python -m bench.transport [--messages N] [--no-peer]
 """
 
@@ -15,9 +19,11 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psutil
+import zenoh
 
 from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
@@ -28,23 +34,35 @@ from rvdslam.runtime.screen import ANY
 MB = 2**20
 H, W = 424, 512  # one Kinect v2 RGB-D frame: depth uint16 + colour RGB = 1,085,440 bytes
 PUBLISHER = r"""
-import resource, sys, time, numpy as np
+import json, resource, sys, time, numpy as np, zenoh
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
+payload = sys.argv[5]  # rvdslam | raw
 s = open_session([], [endpoint])
 out = Outlet(s, key)
-while not out.matched():
+BLOCK = zenoh.CongestionControl.BLOCK
+pub = s.declare_publisher(key, express=True, congestion_control=BLOCK) if payload == "raw" else out
+while not pub.matching_status.matching if payload == "raw" else not out.matched():
     time.sleep(0.01)
 time.sleep(0.2)
 frame = RGBDFrame(depth=np.ones((424, 512), np.uint16), color=np.ones((424, 512, 3), np.uint8))
+raw = bytes(frame.depth.nbytes + frame.color.nbytes)
+cpu = time.process_time()
 for i in range(n):
-    out.send(frame.replace(seq=i), time.time())
+    if payload == "raw":
+        pub.put(raw, attachment=json.dumps([i, time.time()]).encode())
+    else:
+        out.send(frame.replace(seq=i), time.time())
     if period:
         time.sleep(period)
-out.send_eos()
+cpu = time.process_time() - cpu
+if payload == "raw":
+    pub.put(b"", attachment=b"[-1, 0]")
+else:
+    out.send_eos()
 time.sleep(0.5)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, flush=True)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, cpu, flush=True)
 s.close()
 """
 
@@ -77,53 +95,89 @@ def receive_all(
     return lat, seqs, (t1 - t0) if t0 else 0.0
 
 
-def hop(cross_process: bool, n: int, period: float, delay: float = 0.0) -> dict:
-    """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless)."""
-    wake = threading.Condition()
-    key = keys.data("bench", "pub", f"frames{int(cross_process)}{period}{delay}")
+def raw_receive(session: zenoh.Session, key: str) -> tuple[Any, threading.Event, list, list]:
+    """A bare Zenoh subscriber: the latency is taken in its callback, after the copy out."""
+    done, lat, seqs = threading.Event(), [], []
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        i, sent = json.loads(sample.attachment.to_bytes())
+        if i < 0:
+            done.set()
+            return
+        sample.payload.to_bytes()  # what every consumer must do: the API has no buffer view
+        lat.append(time.time() - sent)
+        seqs.append(i)
+
+    sub = session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+    return sub, done, lat, seqs
+
+
+def hop(
+    cross_process: bool, n: int, period: float, delay: float = 0.0, payload: str = "rvdslam"
+) -> dict:
+    """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless);
+    across processes `payload` "raw" is bare Zenoh instead of the runtime's outlet/inlet."""
+    key = keys.data("bench", "pub", f"frames{int(cross_process)}{period}{delay}{payload}")
     if cross_process:
-        ep = free_tcp_endpoint()
-        session = open_session([ep], [])
+        return _hop_remote(key, n, period, delay, payload)
+    wake = threading.Condition()
+    session = open_session([], [])
+    inlet = Inlet(session, key, "lossless", 4, wake)
+    out = Outlet(session, key)
+    f = frame()
+
+    def send() -> None:
+        for i in range(n):
+            out.send(f.replace(seq=i), time.time())
+            if period:
+                time.sleep(period)
+        out.send_eos()
+
+    t = threading.Thread(target=send)
+    t.start()
+    lat, seqs, span = receive_all(inlet, wake, delay)
+    t.join()
+    inlet.close()
+    session.close()
+    return {"lat": lat, "seqs": seqs, "span": span}
+
+
+def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> dict:
+    """The publisher in a process of its own; CPU time of both while streaming."""
+    wake = threading.Condition()
+    ep = free_tcp_endpoint()
+    session = open_session([ep], [])
+    if payload == "raw":
+        sub, done, lat, seqs = raw_receive(session, key)
+    else:
         inlet = Inlet(session, key, "lossless", 4, wake)
         inlet.screen.expect(ANY)  # the publisher is a bare script, not a run's process
-        pub = subprocess.Popen(
-            [sys.executable, "-c", PUBLISHER, ep, key, str(n), str(period)],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            text=True,
-        )
-        peak: dict[str, float] = {}
-        stop = threading.Event()
-        watcher = threading.Thread(target=_watch_rss, args=(stop, peak))
-        watcher.start()
-        lat, seqs, span = receive_all(inlet, wake, delay)
-        stop.set()
-        watcher.join()
-        producer_mb = float(pub.communicate()[0].split()[-1])
+    args = [ep, key, str(n), str(period), payload]
+    pub = subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, *args], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
+    peak: dict[str, float] = {}
+    stop = threading.Event()
+    watcher = threading.Thread(target=_watch_rss, args=(stop, peak))
+    watcher.start()
+    cpu = time.process_time()
+    if payload == "raw":
+        done.wait(n * period + 60)
+        sub.undeclare()
+        span = float("nan")
     else:
-        session = open_session([], [])
-        inlet = Inlet(session, key, "lossless", 4, wake)
-        out = Outlet(session, key)
-        f = frame()
-
-        def send() -> None:
-            for i in range(n):
-                out.send(f.replace(seq=i), time.time())
-                if period:
-                    time.sleep(period)
-            out.send_eos()
-
-        t = threading.Thread(target=send)
-        t.start()
         lat, seqs, span = receive_all(inlet, wake, delay)
-        t.join()
-        peak, producer_mb = {}, float("nan")
-    inlet.close()
+        inlet.close()
+    cpu = time.process_time() - cpu
+    stop.set()
+    watcher.join()
+    producer_mb, producer_cpu = (float(v) for v in pub.communicate()[0].split()[-2:])
     session.close()
     return {
         "lat": lat,
         "seqs": seqs,
         "span": span,
+        "cpu_s": cpu + producer_cpu,  # both processes while streaming
         "rss_mb": peak.get("rss", float("nan")),
         "producer_rss_mb": producer_mb,
     }
@@ -146,15 +200,14 @@ def compare(n: int, warmup: int = 10) -> None:
     """rvdslam and dora-rs on the same frames, in one run: latency, throughput, losses, memory."""
     from bench import dora_peer
 
-    def pct(res: dict, q: float) -> float:
-        return float(np.percentile(np.array(res["lat"][warmup:]) * 1000, q))
-
-    ours = hop(True, n, period=1 / 30)
-    peer = dora_peer.run(n, period=1 / 30)
+    ours, floor, peer = _paced(n, warmup)
     for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
-        a, b = pct(ours, q), pct(peer, q)
+        a, b = np.percentile(ours["lat"], q), np.percentile(peer["lat"], q)
         figure(f"hop 1,085,440 B at 30 Hz, 2 processes, p{q}", a, "ms", b / a, "dora-rs", goal)
+        figure(f"  raw Zenoh, same frames and rate, p{q}", np.percentile(floor["lat"], q), "ms")
         figure(f"  dora-rs 1.1 same frames, p{q}", b, "ms")
+    for name, res in (("rvdslam", ours), ("raw Zenoh", floor)):
+        figure(f"  CPU of both processes per frame, {name}", res["cpu_ms"], "ms")
     ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
     gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
     figure("throughput, 2 processes", gb[0], "GB/s", gb[0] / gb[1], "dora-rs")
@@ -173,6 +226,24 @@ def compare(n: int, warmup: int = 10) -> None:
     figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
     figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
     figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
+
+
+def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
+    """30 Hz hops of rvdslam, raw Zenoh and dora-rs, interleaved over `rounds` so that a
+    change of load hits them all; latencies in ms after each run's warm-up, pooled."""
+    from bench import dora_peer
+
+    runs = ("rvdslam", "raw", "dora")
+    pooled: dict[str, dict] = {r: {"lat": [], "cpu": 0.0, "frames": 0} for r in runs}
+    for _ in range(rounds):
+        for r in runs:
+            res = dora_peer.run(n, 1 / 30) if r == "dora" else hop(True, n, 1 / 30, payload=r)
+            pooled[r]["lat"] += [x * 1000 for x in res["lat"][warmup:]]
+            pooled[r]["cpu"] += res.get("cpu_s", float("nan"))
+            pooled[r]["frames"] += n
+    for r in runs:
+        pooled[r]["cpu_ms"] = pooled[r]["cpu"] / pooled[r]["frames"] * 1000
+    return [pooled[r] for r in runs]
 
 
 def overhead(frames: int) -> None:

@@ -26,10 +26,9 @@ import numpy as np
 import zenoh
 
 from rvdslam.runtime.backlog import Backlog
-from rvdslam.runtime.codec import NONE, Compression, encode_control, pack
+from rvdslam.runtime.codec import NONE, Compression, encode, encode_control
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.screen import EOS, Screen
-from rvdslam.runtime.shm import ShmWriter
 
 _SHM_SESSIONS: set[str] = set()  # Zenoh ids of this process's sessions with shared memory on
 
@@ -112,10 +111,17 @@ class Outlet:
     `realtime`: every remote consumer keeps the newest only, so when the link is saturated
     (a radio link) Zenoh drops samples rather than blocking the producer, and they go at a
     lower priority than lossless outputs (poses, status), which overtake them. On a session
-    with shared memory (one host) large payloads are written into it (`runtime.shm`) and
-    samples are `express`: each sent at once rather than batched with others. Not across
-    machines: on a saturated radio link express poses, one batch each, held the camera at
-    20 Hz instead of 30 (tests/test_link_radio.py).
+    with shared memory (one host) samples are `express`: each sent at once rather than
+    batched (30 Hz hop of 1 MB frames, p50 1.70 -> 1.66 ms and 1.96 -> 1.74 ms in two rounds
+    on a loaded machine: small, never worse). Not across machines: on a saturated radio link
+    express poses, one batch each, held the camera at 20 Hz instead of 30
+    (tests/test_link_radio.py).
+
+    Large payloads go as bytes, which Zenoh moves through its shared memory just in time, as
+    the link takes them. Putting them into a `ShmProvider` buffer ourselves lost frames: only
+    descriptors then travel, nothing holds a fast producer back, and with a consumer 20 ms a
+    frame slower frames 50-499 of 500 vanished (1 GiB pool) or 0-6 did in six runs (32 MiB,
+    falling back to bytes when full), against 0 this way.
     """
 
     def __init__(
@@ -138,11 +144,10 @@ class Outlet:
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
             express=local,
         )
-        self._shm = ShmWriter() if local else None
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down
 
-    def _put(self, payload: bytes | zenoh.ZBytes) -> None:
+    def _put(self, payload: bytes) -> None:
         # names this publisher as the source: consumers take data from their producer only
         self._pub.put(payload, source_info=zenoh.SourceInfo(self._pub.id, self.sent))
 
@@ -159,8 +164,7 @@ class Outlet:
 
     def publish(self, msg: Message, meta: dict[str, Any]) -> None:
         """Put one message on the wire for the consumers in other processes."""
-        packed = pack(msg, meta, self.compression)
-        self._put(packed.to_bytes() if self._shm is None else self._shm.payload(packed))
+        self._put(encode(msg, meta, self.compression))
 
     def send_eos(self) -> None:
         if self.backlog is not None:  # what waited for the link goes before the end of stream
