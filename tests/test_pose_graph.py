@@ -22,7 +22,7 @@ from rvdslam.nodes.filters.box_filter import BoxFilter
 from rvdslam.nodes.lib import metrics, se3
 from rvdslam.nodes.lib.messages import Pose, PosedFrame
 from rvdslam.nodes.mappers.keyframe_tsdf import KeyframeTsdf
-from rvdslam.nodes.trackers.pose_graph import KeyFrame, PoseGraph, keyframe_cloud
+from rvdslam.nodes.trackers.pose_graph import KeyFrame, PoseGraph
 
 SPIN_DPS = 24.0
 FRAMES = 225  # one revolution at 15 Hz
@@ -127,7 +127,7 @@ def test_wrong_candidate_and_rotated_copy_are_rejected(run: dict) -> None:
         depth=np.ascontiguousarray(np.rot90(f0.depth, 2)),
         color=np.ascontiguousarray(np.rot90(f0.color, 2)),
     )
-    cloud = keyframe_cloud(frame, graph.params)
+    cloud = graph.cloud_of(frame)
     copy = KeyFrame(-1, 0, 0.0, None, a.T_odom, cloud, a.travel_deg)
     rotated = graph.align(copy, a, np.eye(4), graph.params.loop_max_dist)
     print("rotated copy", rotated)
@@ -204,8 +204,8 @@ def _loop_pair(scenario: Scenario, graph: PoseGraph, old: int, new: int, T_odom_
     reg = o3d.pipelines.registration
     fa, fb = scenario.frame(old), scenario.frame(new)
     travel = 360.0 * (new - old) / FRAMES
-    a = KeyFrame(0, old, fa.stamp, fa.gt_pose, fa.gt_pose, keyframe_cloud(fa, graph.params), 0.0)
-    b = KeyFrame(1, new, fb.stamp, fb.gt_pose, T_odom_new, keyframe_cloud(fb, graph.params), travel)
+    a = KeyFrame(0, old, fa.stamp, fa.gt_pose, fa.gt_pose, graph.cloud_of(fa), 0.0)
+    b = KeyFrame(1, new, fb.stamp, fb.gt_pose, T_odom_new, graph.cloud_of(fb), travel)
     graph.keyframes, graph.graph = [a, b], reg.PoseGraph()
     for T in (fa.gt_pose, T_odom_new):
         graph.graph.nodes.append(reg.PoseGraphNode(T))

@@ -33,6 +33,12 @@ the run is aligned and loop-checked too).
 Cost: per frame one small ICP; per key frame the clouds, up to 1 + `local_edges` edge ICPs
 and `loop_candidates` multi-scale loop ICPs; an optimisation only after a new loop edge.
 Memory: one down-sampled cloud per key frame (the images go to the mapper).
+
+Never worse than the odometry: ICP replaces the tracker's step only where it disagrees beyond
+the noise (`edge_agree_*`), an edge ICP could not check claims almost no information, and
+corrections are measured at the view (`nodes/lib/alignment.py`). The parts live in
+`nodes/lib/keyframe_cloud.py` (clouds, overlap), `nodes/lib/edge_information.py`,
+`nodes/lib/alignment.py` (checked ICP, rivals) and `pose_graph_params.py`.
 """
 
 from __future__ import annotations
@@ -43,123 +49,17 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from pydantic import Field
 
-from rvdslam.nodes.lib import degeneracy, se3
+from rvdslam.nodes.lib import alignment, se3
+from rvdslam.nodes.lib import keyframe_cloud as clouds
+from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
+from rvdslam.nodes.lib.edge_information import constraint, edge_information
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
-from rvdslam.nodes.lib.serial import open3d_serial
-from rvdslam.runtime.node import Emitted, Params, Processor
+from rvdslam.nodes.trackers.pose_graph_params import PoseGraphParams
+from rvdslam.runtime.node import Emitted, Processor
 
 if TYPE_CHECKING:
     import open3d as o3d
-
-
-def _reg() -> Any:
-    """Open3D's registration module, imported on first use: `rvdslam check` and `rvdslam
-    nodes` load this module without Open3D (about 1 s of CPU to import)."""
-    import open3d as o3d
-
-    return o3d.pipelines.registration
-
-
-class PoseGraphParams(Params):
-    keyframe_deg: float = Field(
-        5.0, gt=0, le=90, description="new key frame after this rotation since the last [deg]"
-    )
-    keyframe_m: float = Field(
-        0.2, gt=0, description="new key frame after this translation since the last [m]"
-    )
-    keyframe_overlap: float = Field(
-        0.7, ge=0, le=1, description="new key frame when the overlap with the last drops below"
-    )
-    voxel_size: float = Field(
-        0.01, gt=0, le=0.1, description="key-frame cloud voxel size for ICP [m]"
-    )
-    pixel_stride: int = Field(
-        2, ge=1, le=16, description="back-project every n-th pixel for key-frame clouds [px]"
-    )
-    depth_max: float = Field(3.0, gt=0, description="depth beyond this is ignored [m]")
-    refine_edges: bool = Field(
-        True, description="refine odometry edges by key frame to key frame ICP"
-    )
-    edge_max_dist: list[float] = Field(
-        [0.05, 0.02],
-        min_length=1,
-        description="ICP correspondence distances for odometry edges, coarse to fine [m]",
-    )
-    edge_max_correction_m: float = Field(
-        0.1, gt=0, description="an edge refinement moving the tracker's guess more is refused [m]"
-    )
-    edge_max_correction_deg: float = Field(
-        10.0, gt=0, description="... or rotating it more than this [deg]"
-    )
-    refine_frames: bool = Field(
-        True, description="align every frame to its key frame by ICP (off: tracker's relative pose)"
-    )
-    local_edges: int = Field(
-        2, ge=0, le=10, description="extra edges to the key frames before the previous [1]"
-    )
-    loop_angle_deg: float = Field(
-        25.0, gt=0, le=90, description="loop candidate: viewing directions within this [deg]"
-    )
-    loop_min_travel_deg: float = Field(
-        90.0, ge=0, description="loop candidate: at least this much rotation travelled since [deg]"
-    )
-    loop_candidates: int = Field(
-        2, ge=1, le=10, description="loop candidates checked per key frame (closest first) [1]"
-    )
-    loop_max_dist: list[float] = Field(
-        [0.08, 0.04, 0.02],
-        min_length=1,
-        description="loop ICP correspondence distances, coarse to fine [m]",
-    )
-    loop_min_fitness: float = Field(
-        0.4, ge=0, le=1, description="loop accepted when ICP fitness (finest level) is at least"
-    )
-    loop_max_rmse: float = Field(
-        0.008, gt=0, description="loop accepted when ICP inlier RMSE is at most [m]"
-    )
-    loop_max_correction_m: float = Field(
-        0.3, gt=0, description="loop refused when ICP moves the predicted pose more [m]"
-    )
-    loop_max_correction_deg: float = Field(
-        5.0,
-        gt=0,
-        description="loop refused when ICP rotates the predicted pose more than this plus "
-        "`loop_drift_fraction` of the rotation travelled since the matched key frame [deg]",
-    )
-    # Issue 12: true loops on the stage needed 29 deg after one revolution of degenerate
-    # odometry; 0.1 of the travel (36 deg a revolution) admits them where 20 deg did not.
-    loop_drift_fraction: float = Field(
-        0.1, ge=0, le=1, description="odometry rotation drift allowed per degree travelled [1]"
-    )
-    loop_degenerate_ratio: float = Field(
-        3e-3,
-        ge=0,
-        lt=1,
-        description="loop refused when its alignment's weakest direction carries less than "
-        "this fraction of the strongest's information (ill-conditioned) [1]",
-    )
-    loop_starts_deg: list[float] = Field(
-        [-60.0, 60.0],
-        description="corroboration: ICP again from the guess turned this much about the "
-        "target's view axis; a different answer as good as the first is ambiguity [deg]",
-    )
-    loop_flip_starts: bool = Field(
-        True,
-        description="corroboration: also from the guess turned 180 deg about each principal "
-        "axis of the matched cloud (a near-symmetric body's mirror-like match)",
-    )
-    loop_agree_deg: float = Field(
-        3.0, gt=0, description="corroboration: answers within this agree [deg]"
-    )
-    edge_prune_threshold: float = Field(
-        0.25, gt=0, lt=1, description="optimiser: loop edges with line-process weight below go"
-    )
-    preference_loop_closure: float = Field(
-        2.0, ge=0, description="optimiser: weight of loop edges against odometry edges"
-    )
-    max_iterations: int = Field(100, ge=1, description="optimiser iterations [1]")
 
 
 @dataclass
@@ -192,95 +92,11 @@ class FrameRecord:
     refined: bool = False  # T_key_frame from frame to key frame ICP, not from the tracker
 
 
-@dataclass
-class LoopCheck:
-    """The outcome of aligning a key frame against a loop candidate."""
-
-    accepted: bool
-    T_target_source: np.ndarray
-    fitness: float
-    rmse: float
-    correction_m: float
-    correction_deg: float
-    reason: str = ""
-
-
-def backproject(frame: RGBDFrame, stride: int, depth_max: float) -> np.ndarray:
-    """Nx3 points in the camera frame of every `stride`-th valid pixel [m]."""
-    z = frame.depth[::stride, ::stride].astype(np.float32) / np.float32(frame.depth_scale)
-    v, u = np.nonzero((z > 0) & (z < depth_max))
-    z = z[v, u]
-    x = (u * stride - frame.cx) / frame.fx * z
-    y = (v * stride - frame.cy) / frame.fy * z
-    return np.stack([x, y, z], axis=1).astype(np.float64)
-
-
-def keyframe_cloud(frame: RGBDFrame, p: PoseGraphParams) -> o3d.geometry.PointCloud:
-    """The key frame's down-sampled cloud with normals facing the camera."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(
-        o3d.utility.Vector3dVector(backproject(frame, p.pixel_stride, p.depth_max))
-    )
-    pcd = pcd.voxel_down_sample(p.voxel_size)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * p.voxel_size, max_nn=20))
-    pcd.orient_normals_towards_camera_location(np.zeros(3))
-    return pcd
-
-
-def overlap(frame: RGBDFrame, key: RGBDFrame, T_key_frame: np.ndarray, tol: float = 0.02) -> float:
-    """Share of the frame's valid pixels (every 4th) that land on the key frame's surface."""
-    pts = backproject(frame, 4, 10.0)
-    if len(pts) == 0:
-        return 0.0
-    q = pts @ T_key_frame[:3, :3].T + T_key_frame[:3, 3]
-    z = q[:, 2]
-    front = z > 1e-3
-    u = np.rint(q[front, 0] / z[front] * key.fx + key.cx).astype(int)
-    v = np.rint(q[front, 1] / z[front] * key.fy + key.cy).astype(int)
-    inside = (u >= 0) & (u < key.width) & (v >= 0) & (v < key.height)
-    zk = key.depth[v[inside], u[inside]].astype(np.float64) / key.depth_scale
-    hit = (zk > 0) & (np.abs(zk - z[front][inside]) < tol)
-    return float(np.count_nonzero(hit)) / len(pts)
-
-
-def edge_information(
-    source: o3d.geometry.PointCloud, target: o3d.geometry.PointCloud, max_dist: float, T: np.ndarray
-) -> np.ndarray:
-    """6x6 information of an alignment, in Open3D's order (rx ry rz x y z), point-to-plane.
-
-    Open3D's `get_information_matrix_from_point_clouds` is point-to-point: it said a disc's
-    roll was constrained (issue 12: four edges wrong by 29 deg in all). This one sums J^T W J
-    with J = [q x n, n] over the source points q (in the target frame) within `max_dist` of a
-    target point with normal n, W the depth noise's inverse variance relative to that at 1 m
-    (so its scale stays Open3D's); a floor of 1e-6 of the largest eigenvalue keeps it
-    invertible.
-    """
-    from scipy.spatial import cKDTree
-
-    q = np.asarray(source.points) @ T[:3, :3].T + T[:3, 3]
-    dist, idx = cKDTree(np.asarray(target.points)).query(q, k=1, distance_upper_bound=max_dist)
-    hit = np.isfinite(dist)
-    n = np.asarray(target.normals)[idx[hit]]
-    H = degeneracy.point_to_plane_information(q[hit], n) * degeneracy.axial_noise_m(1.0) ** 2
-    H = H[np.ix_([3, 4, 5, 0, 1, 2], [3, 4, 5, 0, 1, 2])]
-    return H + 1e-6 * max(float(np.linalg.eigvalsh(H)[-1]), 1e-12) * np.eye(6)
-
-
-def _constraint(info_o3d: np.ndarray, cloud: o3d.geometry.PointCloud, ratio: float) -> Any:
-    """`degeneracy.analyse` of an Open3D-ordered information matrix about `cloud`'s centroid."""
-    order = [3, 4, 5, 0, 1, 2]  # (rx ry rz x y z) -> (x y z rx ry rz)
-    info = info_o3d[np.ix_(order, order)]
-    pts = np.asarray(cloud.points)
-    c = pts.mean(axis=0)
-    lever = float(np.sqrt(np.mean(np.sum((pts - c) ** 2, axis=1))))
-    return degeneracy.analyse(info, c, lever, ratio)
-
-
-def correction(T_guess: np.ndarray, T: np.ndarray) -> tuple[float, float]:
-    """How far `T` is from `T_guess`: translation [m] and rotation [deg]."""
-    D = se3.inv(T_guess) @ T
-    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(se3.rotation_angle(D)))
+# An unchecked edge at 1e-2 of the information of a checked one: on the debris target after
+# KISS-ICP the two edges ICP refused (rotation corrections of 10-11 deg, beyond the bound)
+# carried 20 deg of the odometry's error, and at full weight the optimiser bent the checked
+# edges instead, so the consistency test took the true loops back.
+UNCHECKED_WEIGHT = 1e-2
 
 
 class PoseGraph(Processor):
@@ -298,7 +114,7 @@ class PoseGraph(Processor):
     params: PoseGraphParams
 
     def setup(self) -> None:
-        self.graph = _reg().PoseGraph()
+        self.graph = registration().PoseGraph()
         self.keyframes: list[KeyFrame] = []
         self.history: list[FrameRecord] = []
         self.frames_refined = 0
@@ -311,6 +127,7 @@ class PoseGraph(Processor):
         self.optimisations = 0
         self.edges_refined = 0
         self.edges_kept_tracker = 0
+        self.unchecked: set[tuple[int, int]] = set()  # odometry edges ICP could not check
         self.process_s = 0.0
         self.optimise_s = 0.0
         self.frames_in = 0
@@ -334,7 +151,7 @@ class PoseGraph(Processor):
             refined = False
             if self.params.refine_frames and msg.tracking_ok and kf.seq != msg.seq:
                 check = self.align_frame(msg, kf, T_kf_frame)
-                if check.accepted:
+                if check.accepted and not self._agrees(check):
                     T_kf_frame, refined = check.T_target_source, True
                     self.frames_refined += 1
             rec = FrameRecord(
@@ -364,7 +181,7 @@ class PoseGraph(Processor):
             return True
         return (
             p.keyframe_overlap > 0
-            and overlap(msg, self._key_image, T_kf_frame) < p.keyframe_overlap
+            and clouds.overlap(msg, self._key_image, T_kf_frame) < p.keyframe_overlap
         )
 
     def _add_keyframe(self, msg: PosedFrame, T_odom: np.ndarray) -> list[tuple[str, Any]]:
@@ -379,7 +196,7 @@ class PoseGraph(Processor):
             raw_color=None,
             ir=None,
         )
-        cloud = keyframe_cloud(frame, p)
+        cloud = self.cloud_of(frame)
         travel = 0.0  # summed key frame to key frame, so per-frame jitter does not add up
         if self.keyframes:
             prev = self.keyframes[-1]
@@ -388,17 +205,18 @@ class PoseGraph(Processor):
         kf = KeyFrame(index, msg.seq, msg.stamp, msg.gt_pose, T_odom, cloud, travel)
         self._key_image = frame
         if index == 0:
-            self.graph.nodes.append(_reg().PoseGraphNode(T_odom.copy()))
+            self.graph.nodes.append(registration().PoseGraphNode(T_odom.copy()))
         else:
             prev = self.keyframes[-1]
             T_prev_kf = self._edge(kf, prev)
-            self.graph.nodes.append(_reg().PoseGraphNode(self.node_pose(prev.index) @ T_prev_kf))
+            self.graph.nodes.append(
+                registration().PoseGraphNode(self.node_pose(prev.index) @ T_prev_kf)
+            )
             for older in self.keyframes[-1 - p.local_edges : -1]:
                 self._local_edge(kf, older)
         self.keyframes.append(kf)
         out: list[tuple[str, Any]] = []
         if index > 0 and self._close_loops(kf):
-            self._optimise()
             out += [
                 (
                     "keyframe_poses",
@@ -410,38 +228,92 @@ class PoseGraph(Processor):
         out.append(("keyframes", PosedFrame(**fields, pose=self.node_pose(index))))
         return out
 
+    def cloud_of(self, frame: RGBDFrame) -> o3d.geometry.PointCloud:
+        """A key-frame cloud of `frame` (about `cloud_pixels` points before the voxel grid)."""
+        p = self.params
+        stride = clouds.stride_for(frame, p.cloud_pixels)
+        return clouds.keyframe_cloud(frame, stride, p.voxel_size, p.depth_max)
+
     # --- edges ----------------------------------------------------------------------------
     def _edge(self, kf: KeyFrame, prev: KeyFrame) -> np.ndarray:
-        """Add the odometry edge prev <- kf; returns T_prev_kf."""
+        """Add the odometry edge prev <- kf; returns T_prev_kf.
+
+        ICP's answer replaces the tracker's step only when it passes its gate and differs by
+        more than `edge_agree_*`; an edge ICP could not check keeps the tracker's step with
+        `UNCHECKED_WEIGHT` of its information (it claims no constraint it has not shown) and
+        is left out of the consistency test, so a loop bends it first."""
         p = self.params
         guess = se3.inv(prev.T_odom) @ kf.T_odom
-        T = guess
+        T, weight = guess, 1.0
         if p.refine_edges:
-            check = self.align(kf, prev, guess, p.edge_max_dist)
-            if check.accepted:
+            check = self._corroborated(
+                kf, prev, guess, self.align(kf, prev, guess, p.edge_max_dist)
+            )
+            if check.accepted and not self._agrees(check):
                 T = check.T_target_source
                 self.edges_refined += 1
-            else:
+            elif not check.accepted:
+                weight = UNCHECKED_WEIGHT
+                self.unchecked.add((kf.index, prev.index))
                 self.edges_kept_tracker += 1
-        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
+        info = weight * edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
         self.graph.edges.append(
-            _reg().PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False)
+            registration().PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False)
         )
         return T
 
+    def _corroborated(
+        self, kf: KeyFrame, prev: KeyFrame, guess: np.ndarray, check: Alignment
+    ) -> Alignment:
+        """An edge correcting the tracker by more than `edge_verify_deg` must be the only
+        answer: ICP from starts turned by `loop_starts_deg` about the weakest axis finds none
+        as good further than `loop_agree_deg` away. The upper stage at 60 deg/s: key-frame
+        ICP rotated its near-symmetric views by 4-10 deg, wrong, and the consistency test
+        then took every true loop back; on the debris after KISS-ICP corrections of 3-11 deg
+        were right (within 0.4 deg)."""
+        p = self.params
+        if not check.accepted or check.correction_deg <= p.edge_verify_deg:
+            return check
+        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], check.T_target_source)
+        weak = constraint(info, prev.cloud, p.loop_degenerate_ratio)
+        spread = alignment.rival_deg(kf.cloud, prev.cloud, guess, check, weak,
+                                     p.loop_starts_deg, True, p.edge_max_dist)  # fmt: skip
+        if spread <= p.loop_agree_deg:
+            return check
+        return dataclasses.replace(check, accepted=False, reason=f"ambiguous by {spread:.1f} deg")
+
+    def _agrees(self, check: Alignment) -> bool:
+        """ICP's correction is within `edge_agree_*`: the tracker's step is kept."""
+        p = self.params
+        return check.correction_m < p.edge_agree_m and check.correction_deg < p.edge_agree_deg
+
     def _local_edge(self, kf: KeyFrame, older: KeyFrame) -> None:
-        """A checked extra edge to a recent key frame (uncertain: the optimiser may prune it)."""
+        """A checked extra edge to a recent key frame (uncertain: the optimiser may prune it).
+        Its guess is the chain of checked edges, so a correction beyond `edge_verify_deg`
+        is refused (on the upper stage at 60 deg/s such local edges, 4-10 deg, were wrong)."""
         guess = se3.inv(self.node_pose(older.index)) @ self.node_pose(kf.index)
         check = self.align(kf, older, guess, self.params.edge_max_dist)
-        if check.accepted:
+        if check.accepted and check.correction_deg <= self.params.edge_verify_deg:
             info = edge_information(
                 kf.cloud, older.cloud, self.params.edge_max_dist[-1], check.T_target_source
             )
             self.graph.edges.append(
-                _reg().PoseGraphEdge(
+                registration().PoseGraphEdge(
                     kf.index, older.index, check.T_target_source, info, uncertain=True
                 )
             )
+
+    def _gate(self, cloud: o3d.geometry.PointCloud, sigmas: float, fitness: float,
+              max_m: float, max_deg: float) -> Gate:  # fmt: skip
+        """An acceptance test onto `cloud`: RMSE within `sigmas` of the noise at its depth."""
+        depth = clouds.median_depth(cloud)
+        return Gate(fitness, alignment.rmse_limit(sigmas, depth, self.params.voxel_size),
+                    max_m, max_deg)  # fmt: skip
+
+    def _edge_gate(self, cloud: o3d.geometry.PointCloud, sigmas: float) -> Gate:
+        p = self.params
+        return self._gate(cloud, sigmas, p.edge_min_fitness, p.edge_max_correction_m,
+                          p.edge_max_correction_deg)  # fmt: skip
 
     def align(
         self,
@@ -450,60 +322,25 @@ class PoseGraph(Processor):
         guess: np.ndarray,
         distances: list[float],
         bounds: tuple[float, float] | None = None,
-    ) -> LoopCheck:
-        """Multi-scale point-to-plane ICP of `source` onto `target` from `guess`, gated by
-        fitness, RMSE and the size of the correction (`bounds` [m, deg]; the edge bounds by
-        default)."""
+    ) -> Alignment:
+        """Multi-scale ICP of `source`'s cloud onto `target`'s from `guess`: with `bounds`
+        [m, deg] gated as a loop, without as an edge."""
         p = self.params
-        T = guess
-        r = None
-        with open3d_serial():  # repeatable sums
-            for d in distances:
-                r = _reg().registration_icp(
-                    source.cloud,
-                    target.cloud,
-                    d,
-                    T,
-                    _reg().TransformationEstimationPointToPlane(),
-                    _reg().ICPConvergenceCriteria(max_iteration=30),
-                )
-                T = np.array(r.transformation)
-        assert r is not None
-        dm, dd = correction(guess, T)
-        reason = ""
-        if r.fitness < p.loop_min_fitness:
-            reason = f"fitness {r.fitness:.2f} < {p.loop_min_fitness}"
-        elif r.inlier_rmse > p.loop_max_rmse:
-            reason = f"rmse {r.inlier_rmse * 1000:.1f} mm > {p.loop_max_rmse * 1000:.1f} mm"
-        max_m, max_deg = bounds or (p.edge_max_correction_m, p.edge_max_correction_deg)
-        if not reason and (dm > max_m or dd > max_deg):
-            reason = f"correction {dm * 1000:.0f} mm {dd:.1f} deg beyond {max_deg:.1f} deg"
-        return LoopCheck(not reason, T, float(r.fitness), float(r.inlier_rmse), dm, dd, reason)
+        if bounds is None:
+            gate = self._edge_gate(target.cloud, p.edge_rmse_sigmas)
+        else:
+            gate = self._gate(target.cloud, p.loop_rmse_sigmas, p.loop_min_fitness, *bounds)
+        return alignment.checked(source.cloud, target.cloud, guess, distances, gate)
 
-    def align_frame(self, frame: RGBDFrame, kf: KeyFrame, guess: np.ndarray) -> LoopCheck:
-        """One-scale point-to-plane ICP of a frame's sparse points onto its key frame's cloud."""
+    def align_frame(self, frame: RGBDFrame, kf: KeyFrame, guess: np.ndarray) -> Alignment:
+        """One-scale ICP of about `frame_pixels` of the frame's points onto its key frame."""
         import open3d as o3d
 
         p = self.params
-        pts = backproject(frame, 2 * p.pixel_stride, p.depth_max)
+        pts = clouds.points(frame, clouds.stride_for(frame, p.frame_pixels), p.depth_max)
         source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        r = _reg().registration_icp(
-            source,
-            kf.cloud,
-            p.edge_max_dist[-1],
-            guess,
-            _reg().TransformationEstimationPointToPlane(),
-            _reg().ICPConvergenceCriteria(max_iteration=15),
-        )
-        T = np.array(r.transformation)
-        dm, dd = correction(guess, T)
-        ok = (
-            r.fitness >= p.loop_min_fitness
-            and r.inlier_rmse <= p.loop_max_rmse
-            and dm <= p.edge_max_correction_m
-            and dd <= p.edge_max_correction_deg
-        )
-        return LoopCheck(ok, T, float(r.fitness), float(r.inlier_rmse), dm, dd)
+        gate = self._edge_gate(kf.cloud, p.frame_rmse_sigmas)
+        return alignment.checked(source, kf.cloud, guess, p.edge_max_dist[-1:], gate, 15)
 
     # --- loops ----------------------------------------------------------------------------
     def loop_candidates(self, kf: KeyFrame) -> list[KeyFrame]:
@@ -525,9 +362,11 @@ class PoseGraph(Processor):
 
     def _close_loops(self, kf: KeyFrame) -> bool:
         """Verify each candidate (`verify_loop`), add the accepted as uncertain edges, and
-        optimise; if the optimised graph bends an odometry edge where its data constrains it
-        (`_consistent`), the loops are taken back and the graph restored."""
+        optimise; if the optimised graph bends a checked odometry edge where its data
+        constrains it (`_inconsistency_deg`), the loops are taken back and the graph
+        restored. True when the graph changed."""
         added: list[tuple[int, int]] = []
+        accepted: list[dict[str, Any]] = []
         before = ([np.array(n.pose) for n in self.graph.nodes], len(self.graph.edges))
         for other in self.loop_candidates(kf):
             check, evidence = self.verify_loop(kf, other)
@@ -544,21 +383,25 @@ class PoseGraph(Processor):
                 kf.cloud, other.cloud, self.params.loop_max_dist[-1], check.T_target_source
             )
             self.graph.edges.append(
-                _reg().PoseGraphEdge(
+                registration().PoseGraphEdge(
                     kf.index, other.index, check.T_target_source, info, uncertain=True
                 )
             )
             self.loops.append((kf.index, other.index))
             added.append((kf.index, other.index))
+            accepted.append(evidence)
         if not added:
             return False
         self._optimise()
         worst = self._inconsistency_deg()
-        if worst > self.params.loop_agree_deg:
-            self._restore(before, added, worst)
-        return True
+        if worst <= self.params.loop_agree_deg:
+            return True
+        self._restore(before, added)
+        for entry in accepted:
+            entry["reverted"] = f"optimised graph bent an odometry edge by {worst:.1f} deg"
+        return False
 
-    def verify_loop(self, kf: KeyFrame, other: KeyFrame) -> tuple[LoopCheck, dict[str, Any]]:
+    def verify_loop(self, kf: KeyFrame, other: KeyFrame) -> tuple[Alignment, dict[str, Any]]:
         """A loop is accepted only if ICP fits, its correction is within the odometry's
         uncertainty since `other` (a bound growing with the rotation travelled), its
         alignment is well conditioned, and ICP from rotated starts finds no other answer
@@ -577,13 +420,16 @@ class PoseGraph(Processor):
             info = edge_information(
                 kf.cloud, other.cloud, p.loop_max_dist[-1], check.T_target_source
             )
-            constraint = _constraint(info, other.cloud, p.loop_degenerate_ratio)
-            evidence["weakest_ratio"] = float(constraint.values[0] / constraint.values[-1])
+            weak = constraint(info, other.cloud, p.loop_degenerate_ratio)
+            evidence["weakest_ratio"] = float(weak.values[0] / weak.values[-1])
             reason = ""
-            if constraint.degenerate:
-                reason = f"ill-conditioned: {constraint.weakest()} unconstrained"
+            if weak.degenerate:
+                reason = f"ill-conditioned: {weak.weakest()} unconstrained"
             else:
-                spread = self._rival_deg(kf, other, guess, check, constraint)
+                spread = alignment.rival_deg(
+                    kf.cloud, other.cloud, guess, check, weak, p.loop_starts_deg,
+                    p.loop_flip_starts, p.loop_max_dist,
+                )  # fmt: skip
                 evidence["rival_deg"] = round(spread, 2)
                 if spread > p.loop_agree_deg:
                     reason = f"ambiguous: an answer {spread:.1f} deg away fits as well"
@@ -592,51 +438,21 @@ class PoseGraph(Processor):
         evidence["accepted"], evidence["reason"] = check.accepted, check.reason
         return check, evidence
 
-    def _rival_deg(
-        self, kf: KeyFrame, other: KeyFrame, guess: np.ndarray, check: LoopCheck, c: Any
-    ) -> float:
-        """The largest angle from the loop's answer to an answer ICP finds as well (fitness
-        within 5 %, RMSE within 5 %) from the guess turned about the alignment's weakest
-        rotation axis (the first eigen-direction, weakest first, that is mostly rotation)
-        through the view's centroid by each of `loop_starts_deg`, and by 180 deg about each
-        principal axis of the matched cloud (`loop_flip_starts`). On the upper stage a
-        revolution apart, a view matched against the one half a turn away (its end-over-end
-        mirror) passed fitness 0.82, RMSE 6.3 mm, a 7.6 deg correction and the conditioning
-        test, wrong by 180 deg; the flipped starts are what exposes it."""
-        rotational = [j for j in range(6) if np.linalg.norm(c.vectors[3:, j]) > 0.5]
-        axis = c.vectors[3:, rotational[0]] if rotational else np.array([0.0, 0.0, 1.0])
-        axis = axis / np.linalg.norm(axis)
-        starts = [np.radians(a) * axis for a in self.params.loop_starts_deg]
-        if self.params.loop_flip_starts:
-            pts = np.asarray(other.cloud.points)
-            _, _, principal = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)
-            starts += [np.pi * v for v in principal]
-        pivot = se3.make(t=c.pivot)
-        worst = 0.0
-        for rotvec in starts:
-            turn = pivot @ se3.make(se3.rotation_from_rotvec(rotvec)) @ se3.inv(pivot)
-            alt = self.align(kf, other, turn @ guess, self.params.loop_max_dist, (np.inf, np.inf))
-            if alt.fitness >= 0.95 * check.fitness and alt.rmse <= 1.05 * check.rmse:
-                worst = max(worst, correction(check.T_target_source, alt.T_target_source)[1])
-        return worst
-
     def _inconsistency_deg(self) -> float:
         """The largest rotation by which the optimised graph departs from an odometry edge,
         counted only in the directions that edge's data constrains [deg]."""
         worst = 0.0
         for e in self.graph.edges:
-            if e.uncertain:
+            if e.uncertain or (e.source_node_id, e.target_node_id) in self.unchecked:
                 continue
             T = se3.inv(self.node_pose(e.target_node_id)) @ self.node_pose(e.source_node_id)
             delta = se3.log(se3.inv(np.array(e.transformation)) @ T)
             kf = self.keyframes[e.target_node_id]
-            c = _constraint(np.array(e.information), kf.cloud, self.params.loop_degenerate_ratio)
+            c = constraint(np.array(e.information), kf.cloud, self.params.loop_degenerate_ratio)
             worst = max(worst, float(np.degrees(np.linalg.norm(c.project(delta)[3:]))))
         return worst
 
-    def _restore(
-        self, before: tuple[list[np.ndarray], int], added: list[tuple[int, int]], worst: float
-    ) -> None:
+    def _restore(self, before: tuple[list[np.ndarray], int], added: list[tuple[int, int]]) -> None:
         """Take this key frame's loops back and restore the graph as it was before them."""
         poses, n_edges = before
         edges = [e for e in self.graph.edges][:n_edges]
@@ -647,8 +463,6 @@ class PoseGraph(Processor):
             node.pose = T
         self.loops = [lp for lp in self.loops if lp not in added]
         self.loops_reverted += len(added)
-        for entry in self.loop_log[-len(added) :]:
-            entry["reverted"] = f"optimised graph bent an odometry edge by {worst:.1f} deg"
 
     def _optimise(self) -> None:
         """Levenberg-Marquardt with line-process pruning; counts loops the optimiser dropped."""
@@ -656,17 +470,17 @@ class PoseGraph(Processor):
 
         t0 = time.perf_counter()
         p = self.params
-        option = _reg().GlobalOptimizationOption(
+        option = registration().GlobalOptimizationOption(
             max_correspondence_distance=self.params.loop_max_dist[-1],
             edge_prune_threshold=p.edge_prune_threshold,
             preference_loop_closure=p.preference_loop_closure,
             reference_node=0,
         )
-        criteria = _reg().GlobalOptimizationConvergenceCriteria()
+        criteria = registration().GlobalOptimizationConvergenceCriteria()
         criteria.max_iteration = p.max_iterations
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            _reg().global_optimization(
-                self.graph, _reg().GlobalOptimizationLevenbergMarquardt(), criteria, option
+            registration().global_optimization(
+                self.graph, registration().GlobalOptimizationLevenbergMarquardt(), criteria, option
             )
         kept = {(e.source_node_id, e.target_node_id) for e in self.graph.edges}
         pruned = [lp for lp in self.loops if lp not in kept]

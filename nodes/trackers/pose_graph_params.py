@@ -1,0 +1,144 @@
+"""The pose graph's parameters: key-frame choice, key-frame clouds, edge and frame refinement,
+loop verification and the optimiser.
+
+RMSE limits are in units of the noise an aligned pair shows at its depth
+(`alignment.rmse_limit`: the sensor's axial noise and half a voxel), separately for edges,
+frame refinement and loops, so a 640x480 room at 1.8 m and a target at 2 m are judged by their
+own noise instead of one 8 mm.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from rvdslam.runtime.node import Params
+
+
+class PoseGraphParams(Params):
+    keyframe_deg: float = Field(
+        5.0, gt=0, le=90, description="new key frame after this rotation since the last [deg]"
+    )
+    keyframe_m: float = Field(
+        0.2, gt=0, description="new key frame after this translation since the last [m]"
+    )
+    keyframe_overlap: float = Field(
+        0.7, ge=0, le=1, description="new key frame when the overlap with the last drops below"
+    )
+    voxel_size: float = Field(
+        0.01, gt=0, le=0.1, description="key-frame cloud voxel size for ICP [m]"
+    )
+    # 54k: stride 2 at 512x424, as measured for the targets (stride 3 raised loop RMSE on
+    # the cubesat from 6.3 to 8.8 mm); 640x480 gets stride 2 as well
+    cloud_pixels: int = Field(
+        54_000, ge=100, description="key-frame clouds from about this many pixels (a stride) [1]"
+    )
+    frame_pixels: int = Field(
+        13_000, ge=100, description="frame refinement: ICP of about this many pixels [1]"
+    )
+    depth_max: float = Field(3.0, gt=0, description="depth beyond this is ignored [m]")
+    refine_edges: bool = Field(
+        True, description="refine odometry edges by key frame to key frame ICP"
+    )
+    edge_max_dist: list[float] = Field(
+        [0.05, 0.02],
+        min_length=1,
+        description="ICP correspondence distances for odometry edges, coarse to fine [m]",
+    )
+    edge_max_correction_m: float = Field(
+        0.1, gt=0, description="an edge refinement moving the view's centroid more is refused [m]"
+    )
+    edge_max_correction_deg: float = Field(
+        10.0, gt=0, description="... or rotating it more than this [deg]"
+    )
+    edge_min_fitness: float = Field(
+        0.4, ge=0, le=1, description="edge / frame refinement accepted at ICP fitness at least"
+    )
+    # model tracker on the cubesat: its key-frame steps were wrong by 0.36 deg on average,
+    # ICP's by 0.23, yet chaining ICP's ended worse (ATE 13.6 -> 22.6 mm): a frame-to-model
+    # tracker's errors do not add up. Corrections below these say the two agree.
+    edge_verify_deg: float = Field(
+        4.0,
+        ge=0,
+        description="edge refinement rotating the tracker's step more must be "
+        "corroborated (no rival answer from rotated starts) [deg]",
+    )
+    edge_agree_m: float = Field(
+        0.01,
+        ge=0,
+        description="edge refinement moving the view's centroid less keeps the "
+        "tracker's step (they agree within the noise) [m]",
+    )
+    edge_agree_deg: float = Field(0.5, ge=0, description="... and rotating it less than this [deg]")
+    edge_rmse_sigmas: float = Field(
+        2.0, gt=0, description="edge refinement accepted at RMSE at most this many noise sigmas"
+    )
+    frame_rmse_sigmas: float = Field(
+        2.0, gt=0, description="frame refinement accepted at RMSE at most this many sigmas"
+    )
+    refine_frames: bool = Field(
+        True, description="align every frame to its key frame by ICP (off: tracker's relative pose)"
+    )
+    local_edges: int = Field(
+        2, ge=0, le=10, description="extra edges to the key frames before the previous [1]"
+    )
+    loop_angle_deg: float = Field(
+        25.0, gt=0, le=90, description="loop candidate: viewing directions within this [deg]"
+    )
+    loop_min_travel_deg: float = Field(
+        90.0, ge=0, description="loop candidate: at least this much rotation travelled since [deg]"
+    )
+    loop_candidates: int = Field(
+        2, ge=1, le=10, description="loop candidates checked per key frame (closest first) [1]"
+    )
+    loop_max_dist: list[float] = Field(
+        [0.08, 0.04, 0.02],
+        min_length=1,
+        description="loop ICP correspondence distances, coarse to fine [m]",
+    )
+    loop_min_fitness: float = Field(
+        0.4, ge=0, le=1, description="loop accepted when ICP fitness (finest level) is at least"
+    )
+    loop_rmse_sigmas: float = Field(
+        1.0, gt=0, description="loop accepted when ICP inlier RMSE is at most this many sigmas"
+    )
+    loop_max_correction_m: float = Field(
+        0.3, gt=0, description="loop refused when ICP moves the view's centroid more [m]"
+    )
+    loop_max_correction_deg: float = Field(
+        5.0,
+        gt=0,
+        description="loop refused when ICP rotates the predicted pose more than this plus "
+        "`loop_drift_fraction` of the rotation travelled since the matched key frame [deg]",
+    )
+    # Issue 12: true loops on the stage needed 29 deg after one revolution of degenerate
+    # odometry; 0.1 of the travel (36 deg a revolution) admits them where 20 deg did not.
+    loop_drift_fraction: float = Field(
+        0.1, ge=0, le=1, description="odometry rotation drift allowed per degree travelled [1]"
+    )
+    loop_degenerate_ratio: float = Field(
+        3e-3,
+        ge=0,
+        lt=1,
+        description="loop refused when its alignment's weakest direction carries less than "
+        "this fraction of the strongest's information (ill-conditioned) [1]",
+    )
+    loop_starts_deg: list[float] = Field(
+        [-60.0, 60.0],
+        description="corroboration: ICP again from the guess turned this much about the "
+        "target's view axis; a different answer as good as the first is ambiguity [deg]",
+    )
+    loop_flip_starts: bool = Field(
+        True,
+        description="corroboration: also from the guess turned 180 deg about each principal "
+        "axis of the matched cloud (a near-symmetric body's mirror-like match)",
+    )
+    loop_agree_deg: float = Field(
+        3.0, gt=0, description="corroboration: answers within this agree [deg]"
+    )
+    edge_prune_threshold: float = Field(
+        0.25, gt=0, lt=1, description="optimiser: loop edges with line-process weight below go"
+    )
+    preference_loop_closure: float = Field(
+        2.0, ge=0, description="optimiser: weight of loop edges against odometry edges"
+    )
+    max_iterations: int = Field(100, ge=1, description="optimiser iterations [1]")
