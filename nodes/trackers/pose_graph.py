@@ -246,9 +246,7 @@ class PoseGraph(Processor):
         guess = se3.inv(prev.T_odom) @ kf.T_odom
         T, weight = guess, 1.0
         if p.refine_edges:
-            check = self._corroborated(
-                kf, prev, guess, self.align(kf, prev, guess, p.edge_max_dist)
-            )
+            check = self.align(kf, prev, guess, p.edge_max_dist)
             if check.accepted and not self._agrees(check):
                 T = check.T_target_source
                 self.edges_refined += 1
@@ -261,26 +259,6 @@ class PoseGraph(Processor):
             registration().PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False)
         )
         return T
-
-    def _corroborated(
-        self, kf: KeyFrame, prev: KeyFrame, guess: np.ndarray, check: Alignment
-    ) -> Alignment:
-        """An edge correcting the tracker by more than `edge_verify_deg` must be the only
-        answer: ICP from starts turned by `loop_starts_deg` about the weakest axis finds none
-        as good further than `loop_agree_deg` away. The upper stage at 60 deg/s: key-frame
-        ICP rotated its near-symmetric views by 4-10 deg, wrong, and the consistency test
-        then took every true loop back; on the debris after KISS-ICP corrections of 3-11 deg
-        were right (within 0.4 deg)."""
-        p = self.params
-        if not check.accepted or check.correction_deg <= p.edge_verify_deg:
-            return check
-        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], check.T_target_source)
-        weak = constraint(info, prev.cloud, p.loop_degenerate_ratio)
-        spread = alignment.rival_deg(kf.cloud, prev.cloud, guess, check, weak,
-                                     p.loop_starts_deg, True, p.edge_max_dist)  # fmt: skip
-        if spread <= p.loop_agree_deg:
-            return check
-        return dataclasses.replace(check, accepted=False, reason=f"ambiguous by {spread:.1f} deg")
 
     def _agrees(self, check: Alignment) -> bool:
         """ICP's correction is within `edge_agree_*`: the tracker's step is kept."""
