@@ -33,6 +33,8 @@ $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "rvdslam needs Python 3.11 or newer")'
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	@# open3d-cpu replaced open3d (same files): drop an old CUDA build so they do not mix
+	$(PY) -m pip show --quiet open3d 2>/dev/null && $(PY) -m pip uninstall --quiet -y open3d open3d-cpu || true
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
