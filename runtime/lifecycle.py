@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from rvdslam.runtime.bus import InletGroup, Outlet
+from rvdslam.runtime.memory import release_freed_memory
 from rvdslam.runtime.node import Emitted, Node, Source, iter_emitted
 
 
@@ -172,6 +173,7 @@ class NodeRunner:
                 self.node.close()
             except Exception:
                 self.error = self.error or traceback.format_exc()
+            release_freed_memory()  # what the node dropped is not held to the run's end
             self._on_exit(self)
 
     def _finish_after_error(self) -> None:

@@ -245,6 +245,10 @@ class Scenario(Source):
             else:
                 yield {"frames": frame, "stereo": self.stereo_pair(i, frame)}
 
+    def close(self) -> None:
+        """Drop the renderers and the scene: the stream has ended, the run goes on."""
+        self.renderer = self.right = self.background = None  # type: ignore[assignment]
+
     def length(self) -> int:
         return self.n_frames
 
