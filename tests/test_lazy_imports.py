@@ -13,7 +13,7 @@ import pytest
 
 from tests.conftest import REPO
 
-HEAVY = ("open3d", "numba", "scipy")
+HEAVY = ("open3d", "numba", "scipy", "meshio")  # meshio: 0.2-0.5 s, for VTK files only
 
 # runs the CLI's main in this interpreter, then prints which heavy modules it loaded
 WRAPPER = """
@@ -48,10 +48,11 @@ def loaded_by(*argv: str) -> list[str]:
     [
         ("check", "graphs/default.yaml"),
         ("--help",),
+        ("nodes",),
         ("nodes", "pose_graph"),
         ("nodes", "model_tracker"),
     ],
-    ids=["check", "help", "nodes-pose_graph", "nodes-model_tracker"],
+    ids=["check", "help", "nodes", "nodes-pose_graph", "nodes-model_tracker"],
 )
 def test_command_imports_no_heavy_library(argv: tuple[str, ...]) -> None:
     assert loaded_by(*argv) == []

@@ -10,7 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import meshio
 import numpy as np
 from pydantic import Field
 
@@ -54,6 +53,8 @@ def write_mesh(path: Path, msg: Mesh) -> None:
     """Write a Mesh message to `path` in the format its extension names."""
     suffix = path.suffix.lower()
     if suffix in MESHIO_SUFFIXES:
+        import meshio  # here: importing it costs `rvdslam nodes` 0.2-0.5 s (measured)
+
         point_data: dict[str, np.ndarray] = {}
         if msg.colors is not None and len(msg.colors) == len(msg.vertices):
             point_data["colors"] = np.asarray(msg.colors, dtype=np.float32)
@@ -82,6 +83,8 @@ def read_back_counts(path: Path) -> tuple[int, int]:
     """Vertices and triangles of a mesh file as a reader sees them (0, 0 if unreadable)."""
     suffix = path.suffix.lower()
     if suffix in MESHIO_SUFFIXES:
+        import meshio
+
         try:
             m = meshio.read(path, file_format=MESHIO_SUFFIXES[suffix])
         except Exception:  # meshio raises many types; any parse failure is an incomplete file
