@@ -162,8 +162,8 @@ def recorder_fps(frames: int, **params: object) -> tuple[float, float, int]:
     return fps, cpu_fps, missed
 
 
-# the recorder before issue 14's rate work: one writer thread, zlib's default strategy
-RECORDER_BEFORE = {"writers": 1, "png_strategy": "default"}
+# the recorder before issue 14's rate work: one writer thread, the encoder's defaults
+RECORDER_BEFORE = {"writers": 1, "png_strategy": "default", "png_filter": "default"}
 
 
 def recorder_figures(frames: int) -> None:

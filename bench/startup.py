@@ -6,9 +6,12 @@ peak RSS (`resource.getrusage(RUSAGE_CHILDREN)`), so nothing of this process is 
 with `git archive` and put first on PYTHONPATH, so both run in this venv on the same machine,
 in one run: ratios are before / after. `check` also prints its largest import
 (`python -X importtime`). The DIFODO figure is the second run of a 3-frame graph (numba's
-disk cache warm, in each tree), start to exit.
+disk cache warm, in each tree), start to exit. The main job runs in one process (no `process:`
+groups), so its peak RSS is that process's. `--before-path DIR` puts DIR after the before
+tree on its PYTHONPATH: a library as it was then, e.g. the CUDA build of Open3D unpacked from
+its wheel (`pip download open3d==0.20.0 --no-deps`, then unzip) against today's open3d-cpu.
 
-    python -m bench.startup [--before REV] [--repeat N] [--no-rss]
+    python -m bench.startup [--before REV] [--before-path DIR] [--repeat N] [--no-rss]
 """
 
 from __future__ import annotations
@@ -75,25 +78,42 @@ def largest_import(env: dict[str, str]) -> tuple[str, float]:
     return best
 
 
-def trees(before: str, tmp: Path) -> dict[str, dict[str, str]]:
-    """Environments running this tree ('after') and the exported `before` tree."""
+def main_job_rss(env: dict[str, str], out: Path) -> float:
+    """Peak RSS [MB] of `run default` over 20 deg, after a 2-deg run that fills numba's disk
+    cache for this tree (a first run compiles: 798 MB against 651 for the second, measured)."""
+    job = [*CLI, "run", "default", "--out", str(out)]
+    measure([*job, "--set", "camera.duration_deg=2"], env)
+    return measure([*job, "--set", "camera.duration_deg=20"], env)["rss_mb"]
+
+
+def trees(before: str, tmp: Path, extra: list[str]) -> dict[str, dict[str, str]]:
+    """Environments running this tree ('after') and the exported `before` tree, with the
+    `extra` folders after it on its path."""
     old = tmp / "before" / "rvdslam"
     old.mkdir(parents=True)
     archive = subprocess.run(["git", "archive", before], cwd=REPO, capture_output=True, check=True)
     subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
     base = dict(os.environ)
-    return {"after": base, "before": {**base, "PYTHONPATH": str(old.parent)}}
+    path = os.pathsep.join([str(old.parent), *extra])
+    return {"after": base, "before": {**base, "PYTHONPATH": path}}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", default=BEFORE, help=f"git revision to compare (default {BEFORE})")
+    ap.add_argument(
+        "--before-path",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a folder after the before tree on its PYTHONPATH (repeatable)",
+    )
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure, median (default 3)")
     ap.add_argument("--no-rss", action="store_true", help="skip the main job's peak RSS (~30 s)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        envs = trees(args.before, tmp)
+        envs = trees(args.before, tmp, args.before_path)
         graph = tmp / "difodo.yaml"
         graph.write_text(DIFODO_GRAPH)
         commands = {
@@ -124,10 +144,8 @@ def main() -> int:
             module, seconds = largest_import(env)
             figure(f"check, largest import ({tree}): {module}", seconds, "s")
         if not args.no_rss:
-            job = [*CLI, "run", "default", "--set", "camera.duration_deg=20"]
-            rss = {
-                t: measure([*job, "--out", str(tmp / t)], env)["rss_mb"] for t, env in envs.items()
-            }
+            rss = {t: main_job_rss(env, tmp / t) for t, env in envs.items()}
+            figure("main job (20 deg) peak RSS, before", rss["before"], "MB")
             figure(
                 "main job (20 deg) peak RSS",
                 rss["after"],

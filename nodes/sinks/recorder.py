@@ -31,15 +31,23 @@ from rvdslam.runtime.node import Emitted, Params, Sink
 
 LAYOUT_FILES = ("rgb.txt", "depth.txt", "groundtruth.txt", "intrinsics.txt", "scale.txt")
 LAYOUT_DIRS = ("rgb", "depth")
-# zlib strategies for the PNG encoder. RLE, measured on the shipped 512x424 arc at level 1:
-# depth 7.8 ms and 206 KB against 11.3 ms and 215 KB (default), colour 3.6 against 5.6 ms;
-# on real 640x480 Kinect frames (redkitchen) 10.2/21.4 ms against 10.3/26.9 ms, 13-17 %
-# smaller. Lossless either way: only how zlib searches for matches changes.
+# How the PNG encoder works, both lossless. Measured (CPU per 512x424 RGB-D frame of the
+# shipped arc at level 1, then 640x480 redkitchen frames): zlib's default strategy with
+# libpng's default filters 20.2 ms, 225 KB (30.6 ms, 593 KB); RLE with the fast filters
+# (none, sub, up, chosen per row) 8.4 ms, 214 KB (21.0 ms, 536 KB); RLE with all five
+# filters 12.3 ms, 213 KB; RLE with sub alone 6.8 ms but 251 KB.
 PNG_STRATEGIES = {
     "rle": cv2.IMWRITE_PNG_STRATEGY_RLE,
     "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT,
     "filtered": cv2.IMWRITE_PNG_STRATEGY_FILTERED,
     "huffman": cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+}
+PNG_FILTERS = {
+    "fast": cv2.IMWRITE_PNG_FAST_FILTERS,
+    "all": cv2.IMWRITE_PNG_ALL_FILTERS,
+    "sub": cv2.IMWRITE_PNG_FILTER_SUB,
+    "up": cv2.IMWRITE_PNG_FILTER_UP,
+    "none": cv2.IMWRITE_PNG_FILTER_NONE,
 }
 
 
@@ -76,6 +84,10 @@ class Recorder(Sink):
         )
         png_strategy: Literal["rle", "default", "filtered", "huffman"] = Field(
             "rle", description="zlib strategy of the PNG encoder (rle: fastest, lossless)"
+        )
+        png_filter: Literal["fast", "all", "sub", "up", "none", "default"] = Field(
+            "fast",
+            description="PNG row filters tried (fast: none/sub/up per row; default: libpng's)",
         )
         writers: int = Field(
             2, ge=1, le=16, description="threads encoding and writing PNGs (frames in parallel)"
@@ -129,12 +141,11 @@ class Recorder(Sink):
         written = 0
         for rel, image in images:
             path = self.root / rel
-            flags = [
-                cv2.IMWRITE_PNG_COMPRESSION,
-                self.params.png_compression,
-                cv2.IMWRITE_PNG_STRATEGY,
-                PNG_STRATEGIES[self.params.png_strategy],
-            ]
+            p = self.params
+            flags = [cv2.IMWRITE_PNG_COMPRESSION, p.png_compression]
+            flags += [cv2.IMWRITE_PNG_STRATEGY, PNG_STRATEGIES[p.png_strategy]]
+            if p.png_filter != "default":
+                flags += [cv2.IMWRITE_PNG_FILTER, PNG_FILTERS[p.png_filter]]
             ok, data = cv2.imencode(".png", image, flags)
             if not ok:
                 raise OSError(f"{path}: OpenCV could not encode the image as PNG")
