@@ -42,7 +42,7 @@ payload = sys.argv[5]  # rvdslam | raw
 s = open_session([], [endpoint])
 out = Outlet(s, key)
 BLOCK = zenoh.CongestionControl.BLOCK
-pub = s.declare_publisher(key, express=True, congestion_control=BLOCK) if payload == "raw" else out
+pub = s.declare_publisher(key, congestion_control=BLOCK) if payload == "raw" else out
 while not pub.matching_status.matching if payload == "raw" else not out.matched():
     time.sleep(0.01)
 time.sleep(0.2)

@@ -30,8 +30,6 @@ from rvdslam.runtime.codec import NONE, Compression, encode, encode_control
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.screen import EOS, Screen
 
-_SHM_SESSIONS: set[str] = set()  # Zenoh ids of this process's sessions with shared memory on
-
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """A loopback endpoint on a port that is free right now."""
@@ -59,10 +57,7 @@ def open_session(
     conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
     for path, value in (security or {}).items():
         conf.insert_json5(path, json.dumps(value))
-    session = zenoh.open(conf)
-    if shm:
-        _SHM_SESSIONS.add(str(session.zid()))
-    return session
+    return zenoh.open(conf)
 
 
 @dataclass
@@ -110,18 +105,16 @@ class Outlet:
 
     `realtime`: every remote consumer keeps the newest only, so when the link is saturated
     (a radio link) Zenoh drops samples rather than blocking the producer, and they go at a
-    lower priority than lossless outputs (poses, status), which overtake them. On a session
-    with shared memory (one host) samples are `express`: each sent at once rather than
-    batched (30 Hz hop of 1 MB frames, p50 1.70 -> 1.66 ms and 1.96 -> 1.74 ms in two rounds
-    on a loaded machine: small, never worse). Not across machines: on a saturated radio link
-    express poses, one batch each, held the camera at 20 Hz instead of 30
-    (tests/test_link_radio.py).
+    lower priority than lossless outputs (poses, status), which overtake them.
 
-    Large payloads go as bytes, which Zenoh moves through its shared memory just in time, as
-    the link takes them. Putting them into a `ShmProvider` buffer ourselves lost frames: only
-    descriptors then travel, nothing holds a fast producer back, and with a consumer 20 ms a
-    frame slower frames 50-499 of 500 vanished (1 GiB pool) or 0-6 did in six runs (32 MiB,
-    falling back to bytes when full), against 0 this way.
+    Measured and left as they are (1 MB frames between two processes, loaded 2-core machine):
+    payloads go as bytes, which Zenoh moves through its shared memory as the link takes them.
+    Putting them into a `zenoh.shm.ShmProvider` buffer ourselves lost frames: only
+    descriptors then travel, nothing holds a fast producer back, and behind a consumer 20 ms
+    a frame slower 50-499 of 500 vanished (1 GiB pool), 0-6 in six runs (32 MiB, bytes when
+    full), against 0 as bytes. `express` publishers gained nothing at 30 Hz (p50 1.78-3.28
+    ms against 1.73-1.80 batched, p99 worse in each of three rounds) and held a radio link's
+    camera at 20 Hz instead of 30 (tests/test_link_radio.py): samples are batched as ever.
     """
 
     def __init__(
@@ -134,7 +127,6 @@ class Outlet:
         self.key = key
         self.compression = compression
         self._session = session
-        local = str(session.zid()) in _SHM_SESSIONS  # this host only: shared memory is on
         self._pub = session.declare_publisher(
             key,
             congestion_control=zenoh.CongestionControl.DROP
@@ -142,7 +134,6 @@ class Outlet:
             else zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA_LOW if realtime else zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
-            express=local,
         )
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down
