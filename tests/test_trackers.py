@@ -206,12 +206,21 @@ def test_zero_depth_is_tracking_lost_then_recovers(kitchen: list[RGBDFrame], nam
     blank = kitchen[2].replace(depth=np.zeros_like(kitchen[2].depth))
     poses = run(tracker, [kitchen[0], kitchen[1], blank, kitchen[3], kitchen[4]])
     assert [p.tracking_ok for p in poses] == [True, True, False, True, True]
-    np.testing.assert_array_equal(poses[2].T, poses[1].T)  # lost: the pose is held
+    # Lost: the pose coasts on the motion model (one motion seen: it repeats, per second).
+    step = se3.inv(poses[0].T) @ poses[1].T
+    dt = (kitchen[2].stamp - kitchen[1].stamp) / (kitchen[1].stamp - kitchen[0].stamp)
+    np.testing.assert_allclose(poses[2].T, poses[1].T @ se3.exp(se3.log(step) * dt), atol=1e-9)
     assert tracker.summary()["frames_lost"] == 1
     # After the gap it still tracks (frame 4 relative to frame 0; the camera moved 19 mm,
     # frame-to-frame errors are a few mm per frame here).
     truth = se3.inv(kitchen[0].gt_pose) @ kitchen[4].gt_pose
     assert np.linalg.norm(poses[4].T[:3, 3] - truth[:3, 3]) < 0.03
+
+
+def test_lost_frame_holds_the_pose_without_coasting(kitchen: list[RGBDFrame]) -> None:
+    blank = kitchen[2].replace(depth=np.zeros_like(kitchen[2].depth))
+    poses = run(KissIcp(coast_lost=False), [kitchen[0], kitchen[1], blank])
+    np.testing.assert_array_equal(poses[2].T, poses[1].T)
 
 
 @pytest.mark.parametrize("name", list(DEPTH_TRACKERS))

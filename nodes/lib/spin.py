@@ -3,7 +3,7 @@
 A target spinning at a constant rate about a fixed axis, seen from a camera that holds its
 station, moves the camera (in the target's frame, which is the tracker's map) by the same
 twist in every second: the per-second twist of the last `window` accepted motions, averaged,
-is the prediction, and its rotation part is the spin the rendezvous operator needs (axis and
+is the prediction (a per-component median: robust to a wrong estimate), and its rotation part is the spin the rendezvous operator needs (axis and
 rate). Torque-free tumbling (nutation) changes the twist slowly; the window follows it.
 The reported spin averages every accepted motion of the run in the map frame (on the shipped
 arc, kiss_icp's 5-frame window gave 8.8 deg/s against a true 8.0).
@@ -37,8 +37,11 @@ class ConstantSpin:
         return bool(self._twists)
 
     def rate(self) -> np.ndarray:
-        """The mean twist per second (zero before any motion)."""
-        return np.mean(self._twists, axis=0) if self._twists else np.zeros(6)
+        """The twist per second, median per component of the window (zero before any
+        motion). A median: one wrong estimate that passed the tracker's checks (the upper
+        stage's first frame after a lost span, 2 deg off in one frame) moved a 5-frame mean
+        by 0.4 deg per frame and the pose coasted on it through the next lost frames."""
+        return np.median(self._twists, axis=0) if self._twists else np.zeros(6)
 
     def _dt(self, stamp: float) -> float:
         """Seconds since the last accepted frame (1 for streams without time stamps)."""
@@ -60,6 +63,12 @@ class ConstantSpin:
             w = R @ xi[3:]  # the twist in the map frame (adjoint of the last pose)
             self._map_sum += np.concatenate([R @ xi[:3] + np.cross(t, w), w])
             self._seconds += dt
+        self._stamp, self._T_map_last = stamp, np.array(T_map_curr, dtype=float)
+
+    def coast(self, stamp: float, T_map_curr: np.ndarray) -> None:
+        """Move the clock and the last pose to a frame whose motion the model itself gave
+        (tracking lost, or a degenerate view) without learning from it: a prediction fed
+        back as a measurement would only echo the model."""
         self._stamp, self._T_map_last = stamp, np.array(T_map_curr, dtype=float)
 
     def summary(self) -> dict[str, float | list[float]]:

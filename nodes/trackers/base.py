@@ -4,9 +4,10 @@ A concrete tracker implements `estimate(frame)`, returning the camera motion sin
 previous frame (`T_prev_curr`) or None when it cannot tell; the base composes the pose,
 rejects implausible jumps, and emits a `Pose` plus the `PosedFrame` the mapper consumes.
 
-"Previous frame" is the last frame whose motion was accepted: a lost frame is given the pose
-of the frame before it, so a tracker that skips it measures the next motion from the last
-tracked frame. A tracker that keeps a reference (a key frame, a local map) returns the
+"Previous frame" is the frame before: a lost frame is given the pose the motion model
+predicts (or the previous pose, before the model has seen a motion), and a tracker that
+skips it and measures the next motion from its last tracked frame returns that motion
+relative to the previous frame's pose (`self.T_map_camera`), not to its reference's. A tracker that keeps a reference (a key frame, a local map) returns the
 state it would commit in `Motion.pending`; `after_pose` gets that Motion back with whether
 the base accepted the estimate, and commits the state only then (no state hides in private
 attributes between the two calls).
@@ -68,6 +69,11 @@ class TrackerParams(Params):
     motion_window: int = Field(
         5, ge=1, description="accepted motions the constant-spin model averages [frames]"
     )
+    coast_lost: bool = Field(
+        True,
+        description="a lost frame's pose follows the motion model's prediction (once it has "
+        "seen a motion) instead of standing still",
+    )
     information_stride: int = Field(
         4, ge=1, description="pixel step of the view's information matrix [px]"
     )
@@ -101,9 +107,13 @@ class Tracker(Processor):
             if self.constrains_motion and self.params.degenerate_ratio > 0:
                 motion, degenerate = self._constrain(msg, motion)
             self.T_map_camera = self.T_map_camera @ motion.T_prev_curr
-            self.spin.update(motion.T_prev_curr, msg.stamp, self.T_map_camera)
+            if degenerate:  # learn only from well-constrained motions
+                self.spin.coast(msg.stamp, self.T_map_camera)
+            else:
+                self.spin.update(motion.T_prev_curr, msg.stamp, self.T_map_camera)
         else:
             self.frames_lost += 1
+            motion = self._coast(msg, motion)
         self.frames_degenerate += degenerate
         self.after_pose(msg, ok, motion)
         T = self.T_map_camera.copy()
@@ -141,12 +151,26 @@ class Tracker(Processor):
         T = degeneracy.keep_prediction(T_pred, motion.T_prev_curr, constraint)
         return motion._replace(T_prev_curr=T), True
 
+    def _coast(self, frame: RGBDFrame, motion: Motion) -> Motion:
+        """A lost frame's pose: carried by the spin model's prediction when it is ready,
+        plausible and `coast_lost` is on (the target keeps turning while the tracker cannot
+        see it), else held; `T_prev_curr` of the returned Motion is the step taken (identity if held)."""
+        step = np.eye(4)
+        if self.constrains_motion and self.params.coast_lost and self.spin.ready:
+            step = self.spin.predict(frame.stamp)
+            if not self._plausible(step):  # a glitch in time (a frame 1.3 s ahead): hold
+                return motion._replace(T_prev_curr=np.eye(4))
+            self.T_map_camera = self.T_map_camera @ step
+            self.spin.coast(frame.stamp, self.T_map_camera)
+        return motion._replace(T_prev_curr=step)
+
     def after_pose(self, frame: RGBDFrame, ok: bool, motion: Motion) -> None:
         """Called after each frame with `self.T_map_camera` now its pose; `ok` False if lost.
 
         `motion` is what `estimate` returned for this frame (its `pending` state included),
         its `T_prev_curr` the motion the base accepted (the motion model's in degenerate
-        directions): a tracker's state follows `self.T_map_camera`, not its own estimate.
+        directions; for a lost frame the model's step the pose coasted by, or identity):
+        a tracker's state follows `self.T_map_camera`, not its own estimate.
         Trackers with a reference frame or local map update it here, so an estimate the
         base rejected (an implausible jump) never becomes the reference.
         """

@@ -156,6 +156,7 @@ class Difodo(Tracker):
         super().setup()
         self._old: list[np.ndarray] | None = None  # last tracked frame's pyramid, finest first
         self._old_k: list[np.ndarray] = []
+        self._T_map_old = np.eye(4)  # the reference frame's pose
         self._lost_run = 0  # consecutive lost frames
         self._xi_pred = np.zeros(6)  # previous per-frame twist, in the current camera frame
         self.last_valid_points = 0  # pixels in the last solved level's system
@@ -208,7 +209,8 @@ class Difodo(Tracker):
             )
 
     def estimate(self, frame: RGBDFrame) -> Motion:
-        """Motion since the last tracked frame; quality = weighted RMS range-flow residual [m].
+        """Motion since the previous frame, measured from the last tracked one; quality =
+        weighted RMS range-flow residual [m].
 
         `information` is J^T W J of the finest level (order x y z rx ry rz, per frame), the
         evidence each motion direction had; `pending` the frame's pyramid and prediction.
@@ -232,8 +234,11 @@ class Difodo(Tracker):
         xi = se3_log(found.T)
         R = found.T[:3, :3]
         pending = pending._replace(xi_next=np.concatenate([R.T @ xi[:3], R.T @ xi[3:]]))
+        # From the previous frame's pose: it differs from the reference's after lost frames
+        # (the base carried them with the motion model).
+        T_prev_old = np.linalg.inv(self.T_map_camera) @ self._T_map_old
         return Motion(
-            found.T,
+            T_prev_old @ found.T,
             quality=found.quality,
             covariance=found.covariance,
             pending=pending,
@@ -253,6 +258,7 @@ class Difodo(Tracker):
         if ok or self._old is None or self._lost_run >= LOST_PATIENCE:
             if np.count_nonzero(pending.pyramid[0][0]):
                 self._old, self._old_k = pending.pyramid
+                self._T_map_old = self.T_map_camera.copy()
             self._xi_pred = pending.xi_next if ok else np.zeros(6)
         else:
             self._xi_pred = np.zeros(6)

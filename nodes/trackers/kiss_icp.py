@@ -106,7 +106,9 @@ class KissIcp(Tracker):
             return Motion(np.eye(4), quality=1.0, pending=pending)
         # KissICP.register_frame, split so that the map only takes accepted poses.
         sigma = kiss.adaptive_threshold.get_threshold()
-        guess = kiss.last_pose @ kiss.last_delta
+        # After lost frames the base carried the pose with the motion model: start from there.
+        last = kiss.last_pose if not self.consecutive_lost else self._pipeline_pose()
+        guess = last @ kiss.last_delta
         pose = kiss.registration.align_points_to_map(
             points=source,
             voxel_map=kiss.local_map,
@@ -124,12 +126,16 @@ class KissIcp(Tracker):
         """The rest of `KissICP.register_frame` for an accepted frame; restarts when lost."""
         kiss, reg = self.pipeline, motion.pending
         if ok and reg is not None:
+            # The accepted pose (the motion model's where the view is degenerate), and the
+            # previous frame's (coasted by the base if it was lost).
+            pose = self._pipeline_pose()
+            last = (
+                kiss.last_pose if not self.consecutive_lost else pose @ se3.inv(motion.T_prev_curr)
+            )
             self.consecutive_lost = 0
-            # The accepted pose (the motion model's where the view is degenerate).
-            pose = np.linalg.inv(self.T_map_kiss) @ self.T_map_camera
             if not kiss.local_map.empty():
                 kiss.adaptive_threshold.update_model_deviation(reg.deviation)
-                kiss.last_delta = se3.inv(kiss.last_pose) @ pose
+                kiss.last_delta = se3.inv(last) @ pose
             kiss.local_map.update(reg.downsampled, pose)
             kiss.last_pose = pose
             return
@@ -141,6 +147,10 @@ class KissIcp(Tracker):
             self.T_map_kiss = self.T_map_camera.copy()
             self.consecutive_lost = 0
             self.restarts += 1
+
+    def _pipeline_pose(self) -> np.ndarray:
+        """The tracker's pose in the pipeline's world frame."""
+        return np.linalg.inv(self.T_map_kiss) @ self.T_map_camera
 
     def _inlier_fraction(self, points_map: np.ndarray, radius: float) -> float:
         """Fraction of points with a local-map point within `radius` (a cheap fit figure)."""

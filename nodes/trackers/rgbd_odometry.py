@@ -156,7 +156,7 @@ class RgbdOdometry(Tracker):
                 or aligned.fitness < p.keyframe_fitness
             )
         else:
-            self.velocity = np.eye(4)
+            self.velocity = motion.T_prev_curr  # the step the base coasted by (or identity)
             self.consecutive_lost += 1
             new_ref = aligned is not None and (
                 self.ref is None or self.consecutive_lost >= p.reanchor_after
