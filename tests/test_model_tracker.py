@@ -124,7 +124,13 @@ def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:
     blank = arc[3].replace(depth=np.zeros_like(arc[3].depth))
     poses, _ = run(tracker, [*arc[:3], blank, *arc[4:8]])
     assert [p.tracking_ok for p in poses] == [True, True, True, False, True, True, True, True]
-    np.testing.assert_array_equal(poses[3].T, poses[2].T)  # lost: the pose is held ...
+    # lost: the pose coasts on the motion model (the median twist per second so far) ...
+    rates = [
+        se3.log(se3.inv(poses[i].T) @ poses[i + 1].T) / (arc[i + 1].stamp - arc[i].stamp)
+        for i in (0, 1)
+    ]
+    coasted = poses[2].T @ se3.exp(np.median(rates, axis=0) * (arc[3].stamp - arc[2].stamp))
+    np.testing.assert_allclose(poses[3].T, coasted, atol=1e-9)
     assert tracker.volume.frames_integrated == 7  # ... and the frame is not fused
     assert tracker.summary()["frames_lost"] == 1
     truth = se3.inv(arc[0].gt_pose) @ arc[7].gt_pose  # 0.10 m from frame 0
