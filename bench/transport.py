@@ -200,6 +200,16 @@ def compare(n: int, warmup: int = 10) -> None:
     """rvdslam and dora-rs on the same frames, in one run: latency, throughput, losses, memory."""
     from bench import dora_peer
 
+    slow = 500  # first: this process's peak RSS grew with the runs before it (109 MB alone)
+    ours = hop(True, slow, period=0.0, delay=0.02)
+    peer = dora_peer.run(slow, period=0.0, delay=0.02, queue=slow)  # its lossless setting
+    lost = [_lost_and_disorder(r["seqs"], slow)[0] for r in (ours, peer)]
+    figure("slow consumer (20 ms/frame), frames kept", slow - lost[0], f"of {slow}")
+    figure("  dora-rs frames kept", slow - lost[1], f"of {slow}")
+    figure("slow consumer: consumer peak RSS", ours["rss_mb"], "MB")
+    figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
+    figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
+    figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
     ours, floor, peer = _paced(n, warmup)
     for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
         a, b = np.percentile(ours["lat"], q), np.percentile(peer["lat"], q)
@@ -216,16 +226,6 @@ def compare(n: int, warmup: int = 10) -> None:
         lost, back = _lost_and_disorder(res["seqs"], 4 * n)
         figure(f"  {name}: flooded frames lost / out of order", lost, "frames", goal="0")
         figure(f"  {name}: arrivals out of order", back, "")
-    slow = 500
-    ours = hop(True, slow, period=0.0, delay=0.02)
-    peer = dora_peer.run(slow, period=0.0, delay=0.02, queue=slow)  # its lossless setting
-    lost = [_lost_and_disorder(r["seqs"], slow)[0] for r in (ours, peer)]
-    figure("slow consumer (20 ms/frame), frames kept", slow - lost[0], f"of {slow}")
-    figure("  dora-rs frames kept", slow - lost[1], f"of {slow}")
-    figure("slow consumer: consumer peak RSS", ours["rss_mb"], "MB")
-    figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
-    figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
-    figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
 
 
 def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
