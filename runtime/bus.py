@@ -111,7 +111,7 @@ class Outlet:
     payloads go as bytes, which Zenoh moves through its shared memory as the link takes them.
     Putting them into a `zenoh.shm.ShmProvider` buffer ourselves lost frames: only
     descriptors then travel, nothing holds a fast producer back, and behind a consumer 20 ms
-    a frame slower 50-499 of 500 vanished (1 GiB pool), 0-6 in six runs (32 MiB, bytes when
+    a frame slower 50-499 of 500 vanished (1 GiB pool), 0-6 in seven runs (32 MiB, bytes when
     full), against 0 as bytes. `express` publishers gained nothing at 30 Hz (p50 1.78-3.28
     ms against 1.73-1.80 batched, p99 worse in each of three rounds) and held a radio link's
     camera at 20 Hz instead of 30 (tests/test_link_radio.py): samples are batched as ever.
