@@ -3,9 +3,9 @@
 glibc's malloc keeps freed blocks in its arenas for reuse, so a process's RSS stays at its
 high-water mark after a node drops its buffers; `malloc_trim(0)` returns the free pages
 (the call releases the GIL: the other nodes run on). Measured on the main job over 20 deg,
-after each node ends: peak 581 MB without, 530 with; adding `gc.collect()` freed no more and
-held the GIL 0.1-0.2 s a call. Where the C library has no `malloc_trim` (macOS, musl) this
-does nothing.
+called after each node ends, alternated runs: peak 581 and 581 MB without, 541 and 531 with;
+a `gc.collect()` first gave 529 and 534 (no more) and held the GIL 0.1-0.2 s a call. Where
+the C library has no `malloc_trim` (macOS, musl) this does nothing.
 """
 
 from __future__ import annotations
