@@ -194,7 +194,13 @@ class Executor:
                 and bool(getattr(node, "paced", True))
             )
             self.runners[spec.name] = NodeRunner(
-                spec.name, node, group, outlets, paced=paced, on_exit=self._on_runner_exit
+                spec.name,
+                node,
+                group,
+                outlets,
+                paced=paced,
+                prime_with=self.runners if paced else None,  # filled by the time it starts
+                on_exit=self._on_runner_exit,
             )
 
     def _realtime_only(self, node: str, port: str) -> bool:
