@@ -268,3 +268,26 @@ def test_never_worse_than_its_odometry_on_the_stage_at_high_spin() -> None:
             T_graph = se3.inv(final[j]) @ final[i]
             assert np.degrees(se3.rotation_angle(se3.inv(T_true) @ T_graph)) < 2.0, loop
     assert after[0] <= before[0] and after[2] <= before[2]
+
+
+@pytest.mark.parametrize("offset", [FRAMES // 4, FRAMES // 2])
+def test_false_loop_on_the_sphere_refused_true_loop_on_box_wing_accepted(offset: int) -> None:
+    """The sphere looks alike from everywhere: a view matched against one a quarter or half
+    a turn away, with odometry that thinks they are one view, must be refused (issue 12:
+    the model tracker's pose graph accepted 137 loops there); the box-wing's loop a
+    revolution later, from the true prediction, is accepted and right."""
+    sphere = Scenario(target="sphere", background=False, spin_rate_dps=SPIN_DPS)
+    graph = PoseGraph()
+    a, b, _ = _loop_pair(
+        sphere, graph, FRAMES - offset, FRAMES, sphere.frame(FRAMES - offset).gt_pose
+    )
+    false, evidence = graph.verify_loop(b, a)
+    print("sphere", evidence)
+    assert not false.accepted, evidence
+    box_wing = Scenario(target="box_wing", background=False, spin_rate_dps=SPIN_DPS)
+    a, b, truth = _loop_pair(box_wing, graph, 0, FRAMES, box_wing.frame(FRAMES).gt_pose)
+    true, evidence = graph.verify_loop(b, a)
+    print("box_wing", evidence)
+    assert true.accepted, evidence
+    error = se3.inv(se3.inv(a.T_odom) @ truth) @ true.T_target_source
+    assert np.degrees(se3.rotation_angle(error)) < 1.0

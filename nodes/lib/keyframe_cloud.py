@@ -30,9 +30,12 @@ def points(frame: RGBDFrame, stride: int, depth_max: float) -> np.ndarray:
 
 
 def keyframe_cloud(
-    frame: RGBDFrame, stride: int, voxel_size: float, depth_max: float
+    frame: RGBDFrame, stride: int, voxel_size: float, depth_max: float, max_points: int
 ) -> o3d.geometry.PointCloud:
-    """The key frame's voxel-down-sampled cloud with normals facing the camera.
+    """The key frame's voxel-down-sampled cloud with normals facing the camera, at most about
+    `max_points`: a larger scene gets a coarser voxel (a surface's points fall with the square
+    of the voxel). The 640x480 room at 1 cm gave 40k points, and key-frame ICP on them was
+    nearly all of the pose graph's time (3 Hz of CPU); the library targets give 1-10k.
 
     Normals by a k-d tree search (3 voxels, 20 neighbours) after the voxel grid: normals by
     central differences on the pixel grid were cheaper (25 against 150 ms a 640x480 frame)
@@ -41,9 +44,11 @@ def keyframe_cloud(
     """
     import open3d as o3d
 
-    pcd = o3d.geometry.PointCloud(
-        o3d.utility.Vector3dVector(points(frame, stride, depth_max))
-    ).voxel_down_sample(voxel_size)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points(frame, stride, depth_max)))
+    down = pcd.voxel_down_sample(voxel_size)
+    if len(down.points) > max_points:
+        down = pcd.voxel_down_sample(voxel_size * float(np.sqrt(len(down.points) / max_points)))
+    pcd = down
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel_size, max_nn=20))
     pcd.orient_normals_towards_camera_location(np.zeros(3))
     return pcd

@@ -232,7 +232,7 @@ class PoseGraph(Processor):
         """A key-frame cloud of `frame` (about `cloud_pixels` points before the voxel grid)."""
         p = self.params
         stride = clouds.stride_for(frame, p.cloud_pixels)
-        return clouds.keyframe_cloud(frame, stride, p.voxel_size, p.depth_max)
+        return clouds.keyframe_cloud(frame, stride, p.voxel_size, p.depth_max, p.cloud_max_points)
 
     # --- edges ----------------------------------------------------------------------------
     def _edge(self, kf: KeyFrame, prev: KeyFrame) -> np.ndarray:

@@ -32,6 +32,9 @@ class PoseGraphParams(Params):
     cloud_pixels: int = Field(
         54_000, ge=100, description="key-frame clouds from about this many pixels (a stride) [1]"
     )
+    cloud_max_points: int = Field(
+        10_000, ge=100, description="key-frame clouds of more points get a coarser voxel [1]"
+    )
     frame_pixels: int = Field(
         13_000, ge=100, description="frame refinement: ICP of about this many pixels [1]"
     )
