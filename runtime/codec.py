@@ -97,44 +97,15 @@ def _decompress(raw: memoryview, encoding: str) -> np.ndarray:
     return img[..., ::-1].copy() if img.ndim == 3 else img
 
 
-@dataclasses.dataclass
-class Packed:
-    """An encoded message before it is flattened: the header, then each buffer.
-
-    `to_bytes` joins it; `write_into` copies it into a buffer the caller owns (a reused
-    scratch), which spares allocating and page-faulting a fresh payload per message.
-    """
-
-    head: bytes  # prefix, JSON header and padding
-    parts: list[bytes | memoryview]  # the buffers, each followed by padding to _ALIGN
-    size: int  # the whole payload in bytes
-
-    def to_bytes(self) -> bytes:
-        chunks: list[bytes | memoryview] = [self.head]
-        for raw in self.parts:
-            chunks += [raw, b"\0" * _pad(len(raw))]
-        return b"".join(chunks)
-
-    def write_into(self, out: memoryview) -> None:
-        """Copy the payload into `out[: self.size]`, byte for byte what `to_bytes` gives."""
-        at = len(self.head)
-        out[:at] = self.head
-        for raw in self.parts:
-            end = at + len(raw)
-            out[at:end] = raw
-            at = end + _pad(len(raw))
-            out[end:at] = b"\0" * (at - end)
-
-
-def pack(
+def encode(
     msg: Message, meta: dict[str, Any] | None = None, compression: Compression | str = NONE
-) -> Packed:
-    """Lay a message (plus runtime metadata such as capture time) out for the wire;
+) -> bytes:
+    """Serialise a message (plus runtime metadata such as capture time) to bytes;
     `compression` is a `Compression` or just a codec name."""
     c = Compression(compression) if isinstance(compression, str) else compression
     fields: dict[str, Any] = {}
     arrays: dict[str, list[Any]] = {}
-    parts: list[bytes | memoryview] = []
+    buffers: list[bytes | memoryview] = []
     offset = 0
     for f in dataclasses.fields(msg):
         value = getattr(msg, f.name)
@@ -149,8 +120,11 @@ def pack(
             else:
                 raw, encoding = packed
             arrays[f.name] = [value.dtype.str, list(value.shape), offset, len(raw), encoding]
-            parts.append(raw)
-            offset += len(raw) + _pad(len(raw))
+            buffers.append(raw)
+            pad = _pad(len(raw))
+            if pad:
+                buffers.append(b"\0" * pad)
+            offset += len(raw) + pad
         else:
             fields[f.name] = value
     header = json.dumps(
@@ -159,14 +133,7 @@ def pack(
     ).encode()
     head = _PREFIX.pack(MAGIC, WIRE_VERSION, len(header)) + header
     head += b"\0" * _pad(len(head))
-    return Packed(head, parts, len(head) + offset)
-
-
-def encode(
-    msg: Message, meta: dict[str, Any] | None = None, compression: Compression | str = NONE
-) -> bytes:
-    """Serialise a message (plus runtime metadata such as capture time) to bytes."""
-    return pack(msg, meta, compression).to_bytes()
+    return b"".join([head, *buffers])
 
 
 def encode_control(kind: str, meta: dict[str, Any] | None = None) -> bytes:
