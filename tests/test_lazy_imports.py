@@ -13,7 +13,7 @@ import pytest
 
 from tests.conftest import REPO
 
-HEAVY = ("open3d", "numba", "scipy", "meshio")  # meshio: 0.2-0.5 s, for VTK files only
+HEAVY = ("open3d", "numba", "scipy", "meshio", "cv2")  # meshio, cv2: 0.1-0.5 s each
 
 # runs the CLI's main in this interpreter, then prints which heavy modules it loaded
 WRAPPER = """

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from rvdslam.nodes.lib import tum
@@ -74,6 +73,8 @@ def kinect2_depth(undistorted_mm: np.ndarray) -> np.ndarray:
 
 def kinect2_color(registered_bgrx: np.ndarray) -> np.ndarray:
     """libfreenect2's registered colour (424x512x4 uint8 BGRX, on the depth grid) as RGB."""
+    import cv2
+
     _check("registered colour", registered_bgrx, (*KINECT2_DEPTH_SIZE, 4), np.uint8)
     return cv2.cvtColor(registered_bgrx, cv2.COLOR_BGRA2RGB)
 
@@ -84,6 +85,8 @@ def kinect2_ir(ir: np.ndarray, params: Kinect2Params) -> np.ndarray:
     libfreenect2 undistorts depth in `Registration.apply` but hands IR out raw; the same
     Brown model (`IrCameraParams`) maps it onto the undistorted depth pixels.
     """
+    import cv2
+
     _check("ir", ir, KINECT2_DEPTH_SIZE, np.float32)
     flat = cv2.undistort(ir, params.K, params.distortion)
     return np.clip(np.rint(flat), 0, 65535).astype(np.uint16)

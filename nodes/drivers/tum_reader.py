@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -255,6 +254,8 @@ class TumReader(Source):
 
     def _imread(self, index: tum.Index, k: int, depth: bool) -> np.ndarray:
         """Decode one PNG and check its type and size; errors name the index file and line."""
+        import cv2
+
         rel = index.files[k]
         path = self.root / rel
         where = f"{index.where(k)}: {rel}"

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
@@ -65,6 +64,8 @@ class BoxFilter(ImageFilter):
 
 def blank_outside(color: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """Colour with black where `keep` (depth-sized) is False; other sizes use a resized mask."""
+    import cv2
+
     if keep.shape != color.shape[:2]:
         keep = cv2.resize(
             keep.view(np.uint8), (color.shape[1], color.shape[0]), interpolation=cv2.INTER_NEAREST

@@ -10,17 +10,18 @@ from __future__ import annotations
 
 from typing import Any, ClassVar, Literal
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from rvdslam.nodes.lib.messages import RGBDFrame, StereoPair
 from rvdslam.runtime.node import Emitted, Params, Processor
 
+# OpenCV's names of the SGBM variants (cv2 is imported where it is used: `rvdslam nodes`
+# loads every node module)
 MODES = {
-    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
-    "hh": cv2.STEREO_SGBM_MODE_HH,
-    "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "sgbm": "STEREO_SGBM_MODE_SGBM",
+    "hh": "STEREO_SGBM_MODE_HH",
+    "3way": "STEREO_SGBM_MODE_SGBM_3WAY",
 }
 
 
@@ -45,6 +46,8 @@ class StereoDepth(Processor):
         depth_scale: float = Field(1000.0, gt=0, description="output depth units per metre")
 
     def setup(self) -> None:
+        import cv2
+
         p = self.params
         if p.block_size % 2 == 0:
             raise ValueError(f"block_size must be odd, got {p.block_size}")
@@ -59,7 +62,7 @@ class StereoDepth(Processor):
             uniquenessRatio=p.uniqueness,
             speckleWindowSize=p.speckle_window,
             speckleRange=p.speckle_range,
-            mode=MODES[p.mode],
+            mode=getattr(cv2, MODES[p.mode]),
         )
         self._key: bytes | None = None
         self.frames = 0
@@ -67,6 +70,8 @@ class StereoDepth(Processor):
 
     def _rectification(self, pair: StereoPair) -> dict[str, Any]:
         """Maps, rectified intrinsics and baseline of this calibration (cached)."""
+        import cv2
+
         h, w = pair.left.shape[:2]
         parts = (pair.K_left, pair.K_right, pair.R, pair.T, pair.dist_left, pair.dist_right)
         key = b"".join(np.asarray(a if a is not None else [], np.float64).tobytes() for a in parts)
@@ -87,6 +92,8 @@ class StereoDepth(Processor):
         return self.rect
 
     def process(self, port: str, pair: StereoPair) -> Emitted:
+        import cv2
+
         rect = self._rectification(pair)
         (lx, ly), (rx, ry) = rect["maps"]
         left = cv2.remap(np.ascontiguousarray(pair.left), lx, ly, cv2.INTER_LINEAR)

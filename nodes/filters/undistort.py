@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -40,6 +39,8 @@ class Undistort(ImageFilter):
         self.frames_passed_through = 0
 
     def _map(self, K: np.ndarray, D: np.ndarray, size: tuple[int, int]):
+        import cv2
+
         key = (tuple(K.ravel()), tuple(D), size)
         maps = self._maps.get(key)
         if maps is None:
@@ -48,6 +49,8 @@ class Undistort(ImageFilter):
         return maps
 
     def apply(self, msg: RGBDFrame) -> dict[str, Any]:
+        import cv2
+
         coeffs = self.params.distortion if self.params.distortion is not None else msg.distortion
         D = np.zeros(0) if coeffs is None else np.asarray(coeffs, dtype=np.float64).ravel()
         if not np.any(D):

@@ -19,7 +19,6 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any, ClassVar, Literal
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -35,19 +34,20 @@ LAYOUT_DIRS = ("rgb", "depth")
 # shipped arc at level 1, then 640x480 redkitchen frames): zlib's default strategy with
 # libpng's default filters 20.2 ms, 225 KB (30.6 ms, 593 KB); RLE with the fast filters
 # (none, sub, up, chosen per row) 8.4 ms, 214 KB (21.0 ms, 536 KB); RLE with all five
-# filters 12.3 ms, 213 KB; RLE with sub alone 6.8 ms but 251 KB.
+# filters 12.3 ms, 213 KB; RLE with sub alone 6.8 ms but 251 KB. By OpenCV's names: cv2 is
+# imported where it is used (`rvdslam nodes` loads every node module).
 PNG_STRATEGIES = {
-    "rle": cv2.IMWRITE_PNG_STRATEGY_RLE,
-    "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT,
-    "filtered": cv2.IMWRITE_PNG_STRATEGY_FILTERED,
-    "huffman": cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+    "rle": "IMWRITE_PNG_STRATEGY_RLE",
+    "default": "IMWRITE_PNG_STRATEGY_DEFAULT",
+    "filtered": "IMWRITE_PNG_STRATEGY_FILTERED",
+    "huffman": "IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY",
 }
 PNG_FILTERS = {
-    "fast": cv2.IMWRITE_PNG_FAST_FILTERS,
-    "all": cv2.IMWRITE_PNG_ALL_FILTERS,
-    "sub": cv2.IMWRITE_PNG_FILTER_SUB,
-    "up": cv2.IMWRITE_PNG_FILTER_UP,
-    "none": cv2.IMWRITE_PNG_FILTER_NONE,
+    "fast": "IMWRITE_PNG_FAST_FILTERS",
+    "all": "IMWRITE_PNG_ALL_FILTERS",
+    "sub": "IMWRITE_PNG_FILTER_SUB",
+    "up": "IMWRITE_PNG_FILTER_UP",
+    "none": "IMWRITE_PNG_FILTER_NONE",
 }
 
 
@@ -138,14 +138,16 @@ class Recorder(Sink):
 
     def _write_pngs(self, images: list[tuple[str, np.ndarray]]) -> int:
         """Encode and write one frame's images (in a writer thread); the bytes written."""
+        import cv2
+
         written = 0
         for rel, image in images:
             path = self.root / rel
             p = self.params
             flags = [cv2.IMWRITE_PNG_COMPRESSION, p.png_compression]
-            flags += [cv2.IMWRITE_PNG_STRATEGY, PNG_STRATEGIES[p.png_strategy]]
+            flags += [cv2.IMWRITE_PNG_STRATEGY, getattr(cv2, PNG_STRATEGIES[p.png_strategy])]
             if p.png_filter != "default":
-                flags += [cv2.IMWRITE_PNG_FILTER, PNG_FILTERS[p.png_filter]]
+                flags += [cv2.IMWRITE_PNG_FILTER, getattr(cv2, PNG_FILTERS[p.png_filter])]
             ok, data = cv2.imencode(".png", image, flags)
             if not ok:
                 raise OSError(f"{path}: OpenCV could not encode the image as PNG")
@@ -156,6 +158,8 @@ class Recorder(Sink):
         return written
 
     def process(self, port: str, msg: Message) -> Emitted:
+        import cv2
+
         frame: RGBDFrame = msg  # type: ignore[assignment]
         if self.root is None:
             self._open(frame)

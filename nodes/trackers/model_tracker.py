@@ -33,7 +33,6 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal, NamedTuple
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -119,6 +118,8 @@ def _span(lo: int, hi: int, margin: int, step: int, size: int) -> tuple[int, int
 def _smooth_depth(depth: np.ndarray, max_diff: float) -> np.ndarray:
     """3x3 Gaussian of the valid depth (0 = invalid), NaN where invalid; a pixel whose
     smoothed depth moves by more than `max_diff` (a depth edge) keeps its own."""
+    import cv2
+
     valid = (depth > 0).astype(np.float32)
     num = cv2.GaussianBlur(depth * valid, (3, 3), 0.8, borderType=cv2.BORDER_CONSTANT)
     den = cv2.GaussianBlur(valid, (3, 3), 0.8, borderType=cv2.BORDER_CONSTANT)

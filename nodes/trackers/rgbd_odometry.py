@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Annotated, Literal, NamedTuple
 
-import cv2
 import numpy as np
 from pydantic import Field
 
@@ -172,6 +171,7 @@ class RgbdOdometry(Tracker):
     def _rgbd(self, frame: RGBDFrame) -> o3d.t.geometry.RGBDImage:
         """Open3D images of the frame, copied (Open3D would share the message's buffers,
         which the bus may recycle while this frame is still the reference)."""
+        import cv2
         import open3d as o3d
 
         depth = np.array(frame.depth, dtype=np.uint16, order="C", copy=True)
