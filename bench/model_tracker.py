@@ -113,11 +113,18 @@ def trackers(a: argparse.Namespace) -> dict[str, Callable]:
         "color": False,
     }
     before = {"downsample": 1, "integrate_every": 1, **volume}
+
+    def old(method: str) -> ModelTracker:
+        """The tracker as it was before issue 18: every pixel and frame, Open3D's ray cast."""
+        tracker = ModelTracker(method=method, **before)
+        tracker.volume.fast_depth = False
+        return tracker
+
     return {
         "open3d_slam": open3d_slam,
-        "model_tracker_icp_before": node_runner(lambda: ModelTracker(method="icp", **before)),
+        "model_tracker_icp_before": node_runner(lambda: old("icp")),
         "model_tracker_icp": node_runner(lambda: ModelTracker(method="icp", **volume)),
-        "model_tracker_difodo_before": node_runner(lambda: ModelTracker(method="difodo", **before)),
+        "model_tracker_difodo_before": node_runner(lambda: old("difodo")),
         "model_tracker_difodo": node_runner(lambda: ModelTracker(method="difodo", **volume)),
         "difodo": node_runner(lambda: Difodo()),
         "rgbd_odometry": node_runner(lambda: RgbdOdometry(method="PointToPlane")),

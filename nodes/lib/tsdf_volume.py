@@ -128,6 +128,8 @@ class TsdfVolume:
         self.device = o3c.Device(device)
         self._to = None if self.device.get_type() == o3c.Device.DeviceType.CPU else self.device
         self._intrinsics: dict[tuple[float, ...], o3c.Tensor] = {}
+        # False: depth-only ray casts by Open3D too (bench/model_tracker.py's "before")
+        self.fast_depth = True
         self.reset()
 
     @classmethod
@@ -254,15 +256,24 @@ class TsdfVolume:
         biased by -3.2 mm and +2.5 mm on two views); the camera is moved by that half voxel
         so the lookup becomes nearest-voxel (signed bias then 0.2-0.9 mm). Depth, vertex and
         normal are unchanged by the shift, as the rays move with the camera.
+
+        Depth alone (what a tracker needs) is rendered on the CPU by `tsdf_raycast`, the same
+        march as Open3D's without its copy of the whole block map per call; colour, vertex or
+        normal maps (or another device) by Open3D.
         """
         if self.active_blocks == 0:
             return Raycast(depth=np.zeros((height, width), np.float32))
         blocks = self._search_blocks(all_blocks)
-        attributes = ["depth"]
         color = color and self.color
-        attributes += ["color"] * color + ["vertex"] * vertex + ["normal"] * normal
         T = np.array(T_map_camera, dtype=np.float64)
         T[:3, 3] += 0.5 * self.voxel_size
+        depth_max = self.depth_max if depth_max is None else depth_max
+        if self.fast_depth and not (color or vertex or normal) and self._to is None:
+            return Raycast(
+                self._depth_view(blocks, T, intrinsics, width, height, depth_min, depth_max)
+            )
+        attributes = ["depth"]
+        attributes += ["color"] * color + ["vertex"] * vertex + ["normal"] * normal
         extrinsic = o3c.Tensor(se3.inv(T))
         # Open3D reads its range map at (u/8, v/8) and may march forever past it when the image
         # size is not a multiple of 8 (Open3D issue 6821): render padded, crop after
@@ -279,11 +290,49 @@ class TsdfVolume:
                 attributes,
                 1.0,  # depth_scale: depth comes back in metres
                 depth_min,
-                self.depth_max if depth_max is None else depth_max,
+                depth_max,
                 self.weight_threshold,
                 self.trunc,
             )
         return _cropped(result, attributes, int(width), int(height))
+
+    def _depth_view(
+        self,
+        blocks: o3c.Tensor,
+        T_map_camera: np.ndarray,
+        intrinsics: Intrinsics,
+        width: int,
+        height: int,
+        depth_min: float,
+        depth_max: float,
+    ) -> np.ndarray:
+        """Depth of the surface in `blocks` seen from `T_map_camera` (numba, in place on the
+        grid's buffers: views of Open3D's tensors, no copy)."""
+        from rvdslam.nodes.lib.tsdf_raycast import block_lookup, raycast_depth  # numba: on use
+
+        if blocks.shape[0] == 0:
+            return np.zeros((height, width), np.float32)
+        buf, found = self.grid.hashmap().find(blocks)
+        lookup, lo = block_lookup(blocks.numpy(), buf.numpy(), found.numpy())
+        r = self.block_resolution
+        tsdf = self.grid.attribute("tsdf").numpy().reshape(-1, r, r, r)
+        weight = self.grid.attribute("weight").numpy().reshape(-1, r, r, r)
+        return raycast_depth(
+            tsdf,
+            weight,
+            lookup,
+            lo,
+            T_map_camera,
+            np.asarray(intrinsics, dtype=np.float64),
+            int(width),
+            int(height),
+            self.voxel_size,
+            r,
+            self.trunc * self.voxel_size,
+            self.weight_threshold,
+            float(depth_min),
+            float(depth_max),
+        )
 
     def _search_blocks(self, all_blocks: bool) -> o3c.Tensor:
         """The blocks a ray cast searches: the last integrated frame's, or every one."""
