@@ -117,7 +117,7 @@ def trackers(a: argparse.Namespace) -> dict[str, Callable]:
     def old(method: str) -> ModelTracker:
         """The tracker as it was before issue 18: every pixel and frame, Open3D's ray cast."""
         tracker = ModelTracker(method=method, **before)
-        tracker.volume.fast_depth = False
+        tracker.volume.numba_kernels = False
         return tracker
 
     return {

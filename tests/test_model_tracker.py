@@ -95,7 +95,7 @@ def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
 
 
 # 10 mm voxels keep it fast (a whole room at 640x480), with the 'auto' settings for 640
-# wide (track at 160x120, fuse every 2nd frame). Measured: icp ATE 6.5 mm, RPE 2.3 mm
+# wide (track at 160x120, fuse every 3rd frame). Measured: icp ATE 6.5 mm, RPE 2.3 mm
 # 0.09 deg, end drift 17 mm; difodo ATE 5.6 mm, RPE 2.3 mm 0.09 deg, end drift 22 mm (over
 # 0.25 m and 32 deg of camera motion; at full resolution, every frame fused: icp 7.2 mm,
 # difodo 5.3 mm). Open3D SLAM at 5 mm: ATE 5.5 mm, end drift 32 mm.
@@ -117,7 +117,7 @@ def test_kitchen_accuracy(kitchen: list[RGBDFrame], case: str) -> None:
         f"kitchen {case}: ATE {ate * 1e3:.2f} mm RPE {rpe_t * 1e3:.2f} mm {rpe_r:.3f} deg drift {drift * 1e3:.1f} mm"
     )
     assert ate < ate_max and rpe_t < rpe_t_max and drift < drift_max
-    assert tracker.summary()["frames_fused"] == 25  # every 2nd of 50 (auto at 640 wide)
+    assert tracker.summary()["frames_fused"] == 17  # every 3rd of 50 (auto at 640 wide)
 
 
 def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:
@@ -164,12 +164,11 @@ def test_reset_clears_model_and_pose(arc: list[RGBDFrame]) -> None:
 def test_depth_raycast_matches_open3d(arc: list[RGBDFrame]) -> None:
     """The depth-only ray cast (numba, `tsdf_raycast`) renders the model as Open3D's does.
 
-    The marches start at different depths (Open3D's from its range map, ours where the ray
-    enters the searched blocks' box), so the nearest-voxel samples and the interpolated
-    crossing differ by a fraction of a voxel. Measured on the arc (5 mm voxels, frames 0-9
-    fused, rendered at frame 9): 95.3 % of the pixels either finds have depth in both, median
-    difference 1.4 mm, signed 0.1 mm (against the frame's depth: ours 92.5 % of its pixels hit,
-    median error -0.4 mm, |error| 2.4 mm; Open3D 95.4 %, -0.5 mm, 2.5 mm)."""
+    Ours refines the crossing on the trilinear TSDF, Open3D's interpolates two nearest-voxel
+    samples, so depths differ by a fraction of a voxel. Measured on the arc (5 mm voxels,
+    frames 0-9 fused, rendered at frame 9): 95.8 % of the pixels either finds have depth in
+    both, median difference 1.5 mm, signed -0.2 mm (against the frame's depth: ours hits 92.9 %
+    of its pixels, median error -0.8 mm, |error| 2.3 mm; Open3D 95.3 %, -0.5 mm, 2.5 mm)."""
     from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
 
     volume = TsdfVolume(voxel_size=0.005, block_resolution=8, depth_max=3.0, color=False)
@@ -179,7 +178,7 @@ def test_depth_raycast_matches_open3d(arc: list[RGBDFrame]) -> None:
     f = arc[9]
     intrinsics, size = (f.fx, f.fy, f.cx, f.cy), (f.width, f.height)
     ours = volume.raycast(ref[-1], intrinsics, *size).depth
-    volume.fast_depth = False
+    volume.numba_kernels = False
     theirs = volume.raycast(ref[-1], intrinsics, *size).depth
     both = (ours > 0) & (theirs > 0)
     either = (ours > 0) | (theirs > 0)

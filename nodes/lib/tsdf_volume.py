@@ -128,8 +128,8 @@ class TsdfVolume:
         self.device = o3c.Device(device)
         self._to = None if self.device.get_type() == o3c.Device.DeviceType.CPU else self.device
         self._intrinsics: dict[tuple[float, ...], o3c.Tensor] = {}
-        # False: depth-only ray casts by Open3D too (bench/model_tracker.py's "before")
-        self.fast_depth = True
+        # False: Open3D's kernels for everything (bench/model_tracker.py's "before")
+        self.numba_kernels = True
         self.reset()
 
     @classmethod
@@ -204,22 +204,26 @@ class TsdfVolume:
         """
         fx, fy, cx, cy = intrinsics
         K = self._K(fx, fy, cx, cy)
-        extrinsic = o3c.Tensor(se3.inv(np.asarray(T_map_camera, dtype=np.float64)))
+        T_camera_map = se3.inv(np.asarray(T_map_camera, dtype=np.float64))
+        extrinsic = o3c.Tensor(T_camera_map)
         d = _image(depth, self._to)
         blocks = self.grid.compute_unique_block_coordinates(
             d, K, extrinsic, depth_scale, self.depth_max, self.trunc
         )
-        if self.color and color is not None:
-            Kc = K
-            if color.shape[:2] != depth.shape[:2]:
-                sx, sy = color.shape[1] / depth.shape[1], color.shape[0] / depth.shape[0]
-                Kc = self._K(fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+        color = color if self.color else None
+        Kc = intrinsics
+        if color is not None and color.shape[:2] != depth.shape[:2]:
+            sx, sy = color.shape[1] / depth.shape[1], color.shape[0] / depth.shape[0]
+            Kc = (fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+        if self.numba_kernels and self._to is None:  # see `tsdf_raycast.integrate`
+            self._fuse(blocks, depth, color, intrinsics, Kc, T_camera_map, depth_scale)
+        elif color is not None:
             self.grid.integrate(
                 blocks,
                 d,
                 _image(color, self._to),
                 K,
-                Kc,
+                self._K(*Kc),
                 extrinsic,
                 depth_scale,
                 self.depth_max,
@@ -230,6 +234,50 @@ class TsdfVolume:
         self._frustum = blocks
         self.frames_integrated += 1
         return int(blocks.shape[0])
+
+    def _fuse(
+        self,
+        blocks: o3c.Tensor,
+        depth: np.ndarray,
+        color: np.ndarray | None,
+        K: Intrinsics,
+        Kc: Intrinsics,
+        T_camera_map: np.ndarray,
+        depth_scale: float,
+    ) -> None:
+        """Open3D's integration of `blocks` (allocated here as Open3D's `integrate` does), in
+        place on the grid's buffers by `tsdf_raycast.integrate`."""
+        from rvdslam.nodes.lib.tsdf_raycast import integrate  # numba: on use
+
+        if blocks.shape[0] == 0:
+            return
+        hashmap = self.grid.hashmap()
+        hashmap.activate(blocks)
+        buf, _ = hashmap.find(blocks)  # after activate: the buffers may have been reallocated
+        r = self.block_resolution
+        tsdf = self.grid.attribute("tsdf").numpy().reshape(-1, r, r, r)
+        weight = self.grid.attribute("weight").numpy().reshape(-1, r, r, r)
+        if color is None:
+            voxels, image = np.zeros((0, r, r, r, 3), np.uint16), np.zeros((1, 1, 3), np.uint8)
+        else:
+            voxels = self.grid.attribute("color").numpy().reshape(-1, r, r, r, 3)
+            image = np.float32(255.0) * color if color.dtype == np.float32 else color  # as Open3D
+        integrate(
+            tsdf,
+            weight,
+            voxels,
+            blocks.numpy(),
+            buf.numpy(),
+            np.ascontiguousarray(depth),
+            np.ascontiguousarray(image),
+            np.asarray(K, dtype=np.float64),
+            np.asarray(Kc, dtype=np.float64),
+            T_camera_map,
+            float(depth_scale),
+            self.voxel_size,
+            self.trunc * self.voxel_size,
+            self.depth_max,
+        )
 
     def raycast(
         self,
@@ -257,21 +305,22 @@ class TsdfVolume:
         so the lookup becomes nearest-voxel (signed bias then 0.2-0.9 mm). Depth, vertex and
         normal are unchanged by the shift, as the rays move with the camera.
 
-        Depth alone (what a tracker needs) is rendered on the CPU by `tsdf_raycast`, the same
-        march as Open3D's without its copy of the whole block map per call; colour, vertex or
-        normal maps (or another device) by Open3D.
+        Depth alone (what a tracker needs) is rendered on the CPU by `tsdf_raycast` (Open3D's
+        march without its copy of the whole block map per call, reading the nearest voxel and
+        refining on the trilinear TSDF: no shift needed); colour, vertex or normal maps (or
+        another device) by Open3D, with the shift.
         """
         if self.active_blocks == 0:
             return Raycast(depth=np.zeros((height, width), np.float32))
         blocks = self._search_blocks(all_blocks)
         color = color and self.color
         T = np.array(T_map_camera, dtype=np.float64)
-        T[:3, 3] += 0.5 * self.voxel_size
         depth_max = self.depth_max if depth_max is None else depth_max
-        if self.fast_depth and not (color or vertex or normal) and self._to is None:
+        if self.numba_kernels and not (color or vertex or normal) and self._to is None:
             return Raycast(
                 self._depth_view(blocks, T, intrinsics, width, height, depth_min, depth_max)
             )
+        T[:3, 3] += 0.5 * self.voxel_size
         attributes = ["depth"]
         attributes += ["color"] * color + ["vertex"] * vertex + ["normal"] * normal
         extrinsic = o3c.Tensor(se3.inv(T))

@@ -58,15 +58,17 @@ class _Auto(NamedTuple):
 
 
 # (smallest image width, settings), widest first. Measured on redkitchen-50 (640x480, 50
-# frames, 5 mm voxels, 8^3 blocks; rates per CPU second at load average 14 on 2 cores, so low
-# bounds), downsample / integrate_every: difodo 1/1 ATE 5.54 mm at 2.9 Hz (raycast 197 ms,
-# align 44, integrate 105 per frame), 2/1 5.50 mm at 5.2 Hz, 4/1 5.46 mm at 6.9 Hz, 4/2 5.51
-# mm at 9.5 Hz, 4/3 5.62 mm at 10.7 Hz, 2/2 5.74, 2/3 5.95, 2/4 6.05 mm; icp 1/1 7.35 mm at 2.8
-# Hz, 4/1 7.45, 4/2 6.50 mm at 9.4 Hz, 2/3 6.35 mm. Tracking at 160x120 costs nothing there;
-# fusing every 2nd frame halves the integration (about 95 ms a frame whatever the block size).
+# frames, 5 mm voxels, 8^3 blocks; rates per CPU second at load average 13-16 on 2 cores, so
+# low bounds), downsample / integrate_every, with Open3D's kernels: difodo 1/1 ATE 5.54 mm at
+# 2.9 Hz (raycast 197 ms, align 44, integrate 105 per frame), 2/1 5.50 mm at 5.2 Hz, 4/1 5.46
+# mm at 6.9 Hz, 4/2 5.51 mm at 9.5 Hz, 2/2 5.74, 2/3 5.95, 2/4 6.05 mm; icp 1/1 7.35 mm at 2.8
+# Hz, 4/1 7.45, 4/2 6.50 mm, 2/3 6.35 mm. With ours (`tsdf_raycast`): difodo 4/1 5.52 mm at
+# 9.0 Hz, 4/2 5.56 at 13.2, 4/3 5.51 at 15.8, 4/4 5.71 at 17.6; icp 4/2 6.72 at 11.6, 4/3 6.62
+# at 14.9, 4/4 6.78 at 13.8. Tracking at 160x120 costs nothing there, fusing every 3rd frame
+# nothing either (integration, 80-95 ms a frame whatever the block size, dominates).
 # The scenario (512x424, box-filtered) keeps every pixel and every frame, as it was measured.
 AUTO_SETTINGS: tuple[tuple[int, _Auto], ...] = (
-    (600, _Auto(4, 2)),
+    (600, _Auto(4, 3)),
     (0, _Auto(1, 1)),
 )
 
