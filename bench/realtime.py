@@ -1,22 +1,30 @@
 """Real time: a pipeline fed at the sensor's rate (15 and 30 Hz) in realtime mode, against the
 same pipeline run losslessly on the same frames.
 
-Per case: frames dropped at the tracker's input, the tracker's capture-to-pose latency (p50,
-p99; goal p99 under two frame periods), the pose graph's accepted loops (when the graph has
-one), and the ATE of the realtime run against the lossless one (goal: within 10 %).
+Per case: frames the camera sent that the tracker never took (dropped on its input or a
+filter's before it), the tracker's capture-to-pose latency (p50, p99; goal p99 under two frame
+periods), the pose graph's accepted loops (when the graph has one), and the ATE of the realtime run against the lossless one (goal: within 10 %). And what
+explains the drops: how long the source waited for the graph to settle its first frame (the
+warm-up, outside the clock), the tracker's time per frame against the frame period, the CPU
+time of the run and the machine's load average (a shared machine's drops are upper bounds).
 
-    python -m bench.realtime [--graph graphs/pose_graph.yaml] [--deg 30]
+    python -m bench.realtime [--graph graphs/default.yaml] [--deg 30] [--viewer]
+                             [--set tracker.type=model_tracker ...]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 from bench.figures import REDKITCHEN, REPO, figure
 
@@ -31,33 +39,65 @@ CASES: list[tuple[str, float, list[str]]] = [
             "camera.type=tum_reader",
             "camera.mode=virtual_camera",
             "camera.path=recordings/scenario-arc",
-            "eval.gt_mesh=",  # a recording has no target mesh
         ],
     ),
 ]
 
 
 def run(graph: Path, overrides: list[str], mode: str, out: Path) -> dict[str, Any]:
-    """One run; its summary.json plus metrics.json (empty when the graph has no evaluator)."""
+    """One run; its summary.json plus metrics.json (empty when the graph has no evaluator) and
+    the CPU seconds of the run's processes (`cpu_s`)."""
     sets = [a for o in overrides for a in ("--set", o)]
     cmd = [sys.executable, "-m", "rvdslam", "run", str(graph), "--mode", mode, "--out", str(out)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([*cmd, *sets, "--quiet"], cwd=REPO, capture_output=True, text=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd + sets)} failed:\n{proc.stderr[-2000:]}")
     summary = json.loads((out / "summary.json").read_text())
     metrics = out / "metrics.json"
     summary["metrics"] = json.loads(metrics.read_text()) if metrics.exists() else {}
+    summary["cpu_s"] = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     return summary
+
+
+def without_gt_mesh(graph: Path) -> list[str]:
+    """--set lines that clear every node's `gt_mesh` (a replayed recording has no target mesh
+    in the run folder)."""
+    nodes = yaml.safe_load(graph.read_text())["nodes"]
+    return [f"{n}.gt_mesh=" for n, spec in nodes.items() if "gt_mesh" in (spec.get("params") or {})]
+
+
+def with_viewer(graph: Path, folder: Path) -> Path:
+    """The graph with the default graph's Rerun viewer added when it has none (saving to
+    viewer.rrd, images every 15th frame), written into `folder`; else the graph itself.
+    Relative inputs still resolve: recordings through the package's shipped data."""
+    g = yaml.safe_load(graph.read_text())
+    nodes = g["nodes"]
+    if any(n.get("type") == "rerun_viewer" for n in nodes.values()):
+        return graph
+    frames = nodes["tracker"]["inputs"]["frames"]
+    inputs = {
+        "frames": frames["from"] if isinstance(frames, dict) else frames,
+        "poses": "tracker/poses",
+        "status": "@telemetry",
+    }
+    if "mapper" in nodes:
+        inputs["mesh"] = "mapper/mesh"
+    params = {"mode": "save", "path": "viewer.rrd", "image_every": 15, "jpeg_quality": 80}
+    nodes["viewer"] = {"type": "rerun_viewer", "inputs": inputs, "params": params}
+    path = folder / graph.name
+    path.write_text(yaml.safe_dump(g, sort_keys=False))
+    return path
 
 
 def tracker_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, Any]) -> None:
     tracker = rt["nodes"]["tracker"]
-    link = next(iter(tracker["links"].values()))
-    emitted = max(link["emitted"], 1)
+    # against what the camera sent: a filter before the tracker drops on its own input too
+    sent = max(rt["nodes"]["camera"]["out"], 1)
     goal = "< 1 %" if rate <= 15 else "< 5 %"
-    figure(
-        f"{case}: frames dropped at the tracker", 100 * link["dropped"] / emitted, "%", goal=goal
-    )
+    missed = 100 * (sent - tracker["in"]) / sent
+    figure(f"{case}: frames dropped before the tracker", missed, "%", goal=goal)
     period_ms = 1000 / rate
     figure(f"{case}: pose latency p50", tracker["latency_p50_ms"], "ms")
     figure(
@@ -67,9 +107,10 @@ def tracker_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, An
         goal=f"< {2 * period_ms:.0f} ms (two frames)",
     )
     for name, node in rt["nodes"].items():
-        loops = (node.get("summary") or {}).get("loops_kept")
+        loops = (node.get("summary") or {}).get("loops_accepted")
         if loops is not None:
-            figure(f"{case}: {name} loops kept", loops, "")
+            figure(f"{case}: {name} loops accepted", loops, "")
+            figure(f"{case}: {name} loops kept", node["summary"]["loops_kept"], "")
     a = rt["metrics"].get("headline", {}).get("ate_rmse_m")
     b = ll["metrics"].get("headline", {}).get("ate_rmse_m")
     if a is not None and b:
@@ -77,30 +118,50 @@ def tracker_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, An
         figure(f"{case}: ATE lossless", b * 1000, "mm", goal="realtime within 10 %")
 
 
+def cause_figures(case: str, rate: float, rt: dict[str, Any]) -> None:
+    """What the drops come from: the warm-up outside the clock, the tracker's time per frame
+    against the period (over it, a frame has to go), the run's CPU time, the machine's load."""
+    camera, tracker = rt["nodes"]["camera"], rt["nodes"]["tracker"]
+    if camera.get("primed_s") is not None:
+        figure(f"{case}: first frame settled (warm-up)", camera["primed_s"], "s")
+    busy_ms = 1000 * tracker["busy_s"] / max(tracker["in"], 1)
+    period = f"< {1000 / rate:.0f} ms (one frame)"
+    figure(f"{case}: tracker time per frame", busy_ms, "ms", goal=period)
+    cpu_ms = 1000 * tracker["cpu_s"] / max(tracker["in"], 1)
+    figure(f"{case}: tracker CPU per frame (its thread)", cpu_ms, "ms", goal=period)
+    figure(f"{case}: CPU time of the realtime run", rt["cpu_s"], "s")
+    figure(f"{case}: load average (1 min)", os.getloadavg()[0], "")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--graph", type=Path, default=REPO / "graphs" / "pose_graph.yaml")
+    ap.add_argument("--graph", type=Path, default=REPO / "graphs" / "default.yaml")
     ap.add_argument("--deg", type=float, default=30.0, help="arc of the scenario cases [deg]")
+    ap.add_argument("--viewer", action="store_true", help="add a viewer when the graph has none")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="for every run"
+    )
+    ap.add_argument("--cases", help="only the cases whose name contains this text")
+    ap.add_argument("--redkitchen", type=Path, default=REDKITCHEN, help="its recording folder")
     args = ap.parse_args()
     cases = list(CASES)
-    if (
-        REDKITCHEN.exists()
-    ):  # real 640x480 frames at 30 Hz, when the shared data is beside the checkout
-        sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={REDKITCHEN}"]
-        cases.append(
-            ("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range", "eval.gt_mesh="])
-        )
+    if args.redkitchen.exists():  # real 640x480 frames at 30 Hz, where the shared data lies
+        path = args.redkitchen.resolve()
+        sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={path}"]
+        cases.append(("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range"]))
+    cases = [c for c in cases if not args.cases or args.cases in c[0]]
     with tempfile.TemporaryDirectory() as tmp:
+        graph = with_viewer(args.graph, Path(tmp)) if args.viewer else args.graph
         for i, (case, rate, overrides) in enumerate(cases):
-            arc = (
-                [] if "camera.type=tum_reader" in overrides else [f"camera.duration_deg={args.deg}"]
-            )
-            sets = [*arc, *overrides]
-            rt = run(args.graph, sets, "realtime", Path(tmp) / f"rt{i}")
-            ll = run(args.graph, sets, "lossless", Path(tmp) / f"ll{i}")
+            replay = "camera.type=tum_reader" in overrides
+            arc = without_gt_mesh(graph) if replay else [f"camera.duration_deg={args.deg}"]
+            sets = [*arc, *overrides, *args.set]
+            rt = run(graph, sets, "realtime", Path(tmp) / f"rt{i}")
+            ll = run(graph, sets, "lossless", Path(tmp) / f"ll{i}")
             tracker_figures(case, rate, rt, ll)
+            cause_figures(case, rate, rt)
 
 
 if __name__ == "__main__":

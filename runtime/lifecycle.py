@@ -46,6 +46,9 @@ class Counters:
     outputs: dict[str, int] = field(default_factory=dict)
     processed: int = 0
     busy_s: float = 0.0
+    # CPU time of the node's thread in `process` (busy_s minus waiting for a core or the GIL;
+    # native worker threads a library starts are not in it)
+    cpu_s: float = 0.0
     latency_s: float | None = None  # last message: now - capture time at the source
     latency_max_s: float = 0.0
     latencies_s: array = field(default_factory=lambda: array("d"))  # every message's, 8 B each
@@ -297,9 +300,10 @@ class NodeRunner:
             port, delivery = item
             self.counters.inputs[port] += 1
             self._capture = delivery.meta.get("cap")
-            t = time.perf_counter()
+            t, cpu = time.perf_counter(), time.thread_time()
             emitted = self.node.process(port, delivery.msg)
             self.counters.busy_s += time.perf_counter() - t  # compute only, not waiting to emit
+            self.counters.cpu_s += time.thread_time() - cpu
             self._emit(emitted)
             self._count()
             if self._capture is not None:
@@ -361,6 +365,7 @@ class NodeRunner:
             "latency_max_ms": round(c.latency_max_s * 1000, 2),
             **latency_percentiles_ms(c.latencies_s),
             "busy_s": round(c.busy_s, 4),
+            "cpu_s": round(c.cpu_s, 4),
             "first_at": c.first_at,
             "last_at": c.last_at,
             "resets": c.resets,
