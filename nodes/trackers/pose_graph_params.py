@@ -62,8 +62,8 @@ class PoseGraphParams(Params):
     edge_verify_deg: float = Field(
         4.0,
         ge=0,
-        description="edge refinement rotating the tracker's step more must be "
-        "corroborated (no rival answer from rotated starts) [deg]",
+        description="a local edge correcting the chain of checked edges by more is refused "
+        "(the upper stage at 60 deg/s: such local edges, 4-10 deg, were wrong) [deg]",
     )
     edge_agree_m: float = Field(
         0.01,
@@ -72,6 +72,9 @@ class PoseGraphParams(Params):
         "tracker's step (they agree within the noise) [m]",
     )
     edge_agree_deg: float = Field(0.5, ge=0, description="... and rotating it less than this [deg]")
+    # `alignment.rmse_limit` at 2 sigmas: 15.7 mm at 2 m (the targets' right edges: 5-9 mm),
+    # 14 mm at the room's 1.8 m, where the fixed 8 mm refused 52 of 57 edge refinements
+    # (median 9.1 mm, issue 12)
     edge_rmse_sigmas: float = Field(
         2.0, gt=0, description="edge refinement accepted at RMSE at most this many noise sigmas"
     )
@@ -101,6 +104,7 @@ class PoseGraphParams(Params):
     loop_min_fitness: float = Field(
         0.4, ge=0, le=1, description="loop accepted when ICP fitness (finest level) is at least"
     )
+    # 1 sigma: 7.9 mm at 2 m, the fixed 8 mm the target study was tuned with
     loop_rmse_sigmas: float = Field(
         1.0, gt=0, description="loop accepted when ICP inlier RMSE is at most this many sigmas"
     )
