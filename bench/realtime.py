@@ -124,6 +124,8 @@ def cause_figures(case: str, rate: float, rt: dict[str, Any]) -> None:
     camera, tracker = rt["nodes"]["camera"], rt["nodes"]["tracker"]
     if camera.get("primed_s") is not None:
         figure(f"{case}: first frame settled (warm-up)", camera["primed_s"], "s")
+    if camera.get("behind_max_s") is not None:  # frames it could not read in time: not drops
+        figure(f"{case}: camera behind its clock (max)", camera["behind_max_s"], "s")
     busy_ms = 1000 * tracker["busy_s"] / max(tracker["in"], 1)
     period = f"< {1000 / rate:.0f} ms (one frame)"
     figure(f"{case}: tracker time per frame", busy_ms, "ms", goal=period)

@@ -58,6 +58,7 @@ class Counters:
     last_at: float | None = None  # ... and the last one
     resets: int = 0
     primed_s: float | None = None  # a paced source: how long its first message took to settle
+    behind_max_s: float = 0.0  # a paced source: the most it emitted after its clock's time
 
     def rate_hz(self) -> float:
         if self.started is None or self.processed == 0:
@@ -260,6 +261,8 @@ class NodeRunner:
                 delay = t0 + offset - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+                # a source slower than its clock loses no frame: the stream just runs late
+                self.counters.behind_max_s = max(self.counters.behind_max_s, -delay)
             self._capture = None if priming and pairs else time.time()
             self._emit(pairs)
             self._count()
@@ -370,6 +373,7 @@ class NodeRunner:
             "last_at": c.last_at,
             "resets": c.resets,
             **({"primed_s": c.primed_s} if c.primed_s is not None else {}),
+            **({"behind_max_s": round(c.behind_max_s, 3)} if self.paced else {}),
             "links": links,
             "error": self.error.strip().splitlines()[-1] if self.error else None,
         }
