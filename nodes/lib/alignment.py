@@ -140,17 +140,22 @@ def rival_deg(
     half a turn away (its end-over-end mirror) passed fitness 0.82, RMSE 6.3 mm, a 7.6 deg
     correction and the conditioning test, wrong by 180 deg; the flipped starts exposed it."""
     rotational = [j for j in range(6) if np.linalg.norm(weak.vectors[3:, j]) > 0.5]
-    axis = weak.vectors[3:, rotational[0]] if rotational else np.array([0.0, 0.0, 1.0])
-    axis = axis / np.linalg.norm(axis)
-    starts = [np.radians(a) * axis for a in starts_deg]
+    j = rotational[0] if rotational else 5
+    # the whole weakest motion about the pivot (rotation and the translation that goes with
+    # it: a sphere turns about its centre, not about the visible cap's centroid), scaled so
+    # that its rotation is one radian; a turn about the pivot alone moved the sphere's
+    # surface off itself, and 9 false loops there (64-103 deg wrong) had no rival
+    screw = weak.vectors[:, j] / np.array([1.0, 1.0, 1.0, *[weak.lever_m] * 3])
+    screw = screw / np.linalg.norm(screw[3:])
+    starts = [np.radians(a) * screw for a in starts_deg]
     if flips:
         pts = np.asarray(target.points)
         _, _, principal = np.linalg.svd(pts - pts.mean(axis=0), full_matrices=False)
-        starts += [np.pi * v for v in principal]
+        starts += [np.concatenate([np.zeros(3), np.pi * v]) for v in principal]
     pivot = se3.make(t=weak.pivot)
     worst = 0.0
-    for rotvec in starts:
-        turn = pivot @ se3.make(se3.rotation_from_rotvec(rotvec)) @ se3.inv(pivot)
+    for twist in starts:
+        turn = pivot @ se3.exp(twist) @ se3.inv(pivot)
         T, fitness, rmse = icp(source, target, turn @ guess, distances)
         if fitness >= 0.95 * best.fitness and rmse <= 1.05 * best.rmse:
             worst = max(

@@ -248,7 +248,7 @@ class PoseGraph(Processor):
         if p.refine_edges:
             check = self.align(kf, prev, guess, p.edge_max_dist)
             if check.accepted and not self._agrees(check):
-                T = check.T_target_source
+                T = self._constrained(check.T_target_source, guess, kf, prev)
                 self.edges_refined += 1
             elif not check.accepted:
                 weight = UNCHECKED_WEIGHT
@@ -259,6 +259,19 @@ class PoseGraph(Processor):
             registration().PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False)
         )
         return T
+
+    def _constrained(
+        self, T: np.ndarray, guess: np.ndarray, kf: KeyFrame, prev: KeyFrame
+    ) -> np.ndarray:
+        """ICP's answer in the directions its data constrains, the tracker's step in the
+        others (`degeneracy`: a sphere's rotation, a disc's roll), as a left correction of
+        the guess in `prev`'s frame, where the information's points are."""
+        p = self.params
+        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
+        weak = constraint(info, prev.cloud, p.loop_degenerate_ratio)
+        if not weak.degenerate:
+            return T
+        return se3.exp(weak.project(se3.log(T @ se3.inv(guess)))) @ guess
 
     def _agrees(self, check: Alignment) -> bool:
         """ICP's correction is within `edge_agree_*`: the tracker's step is kept."""
