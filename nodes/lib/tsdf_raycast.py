@@ -6,11 +6,11 @@ on redkitchen-50 at 5 mm voxels a 160x120 ray cast took 42 ms CPU, about 30 ms o
 of 17,662 blocks. This kernel marches rays as Open3D's do (a missing block skipped by its
 length, steps of TSDF x truncation, at least a voxel), through a dense lookup of only the
 blocks searched, built per call from Open3D's own `HashMap.find`; the voxels are read in
-place (zero-copy views of the grid's buffers). Unlike Open3D it reads the nearest voxel (not
-the one below, which biases depth by half a voxel) and refines the crossing on the trilinear
-TSDF: a tracker after a reset, on a model of 2 frames, was 1.7 mm off instead of 2.4 mm
-(tests/test_model_tracker.py also compares the two renderings). 42 ms became 22 ms there; at
-640x480, 257 ms became 156 ms. Depth only: all a tracker needs.
+place (zero-copy views of the grid's buffers). Rays start where they enter the box of the
+searched blocks, not at Open3D's per-tile range, so samples fall elsewhere by a fraction of a
+voxel (tests/test_model_tracker.py compares the two renderings). 42 ms became 22 ms there; at
+640x480, 257 ms became 156 ms. Depth only: all a tracker needs. (Refining the crossing on the
+trilinear TSDF cost 2-3x the time of the whole ray cast here and moved no ATE: not done.)
 
 `integrate` is Open3D's integration kernel, written the same way (1.2-1.6x faster per frame on
 the same blocks: 62 against 76 ms depth only, 76 against 123 ms with colour, redkitchen-50).
@@ -59,76 +59,30 @@ def _entry_exit(origin, direction, box_lo, box_hi, t_min, t_max):  # pragma: no 
 
 
 @numba.njit(cache=True)
-def _voxel(lookup, lo, res, ix, iy, iz):  # pragma: no cover - compiled
-    """(buffer index, x, y, z in the block) of the voxel at global index (ix, iy, iz); -1 if
-    its block is not searched."""
-    bx, by, bz = ix // res, iy // res, iz // res
-    i0, i1, i2 = bx - lo[0], by - lo[1], bz - lo[2]
-    if 0 <= i0 < lookup.shape[0] and 0 <= i1 < lookup.shape[1] and 0 <= i2 < lookup.shape[2]:
-        return lookup[i0, i1, i2], ix - bx * res, iy - by * res, iz - bz * res
-    return -1, 0, 0, 0
-
-
-@numba.njit(cache=True)
-def _trilinear(tsdf, weight, lookup, lo, res, o, d, t, voxel):  # pragma: no cover
-    """TSDF at o + t d (voxel i holds the value at i voxel sizes), NaN if a corner of its
-    cell is missing or unobserved."""
-    gx, gy, gz = (o[0] + t * d[0]) / voxel, (o[1] + t * d[1]) / voxel, (o[2] + t * d[2]) / voxel
-    x0, y0, z0 = int(np.floor(gx)), int(np.floor(gy)), int(np.floor(gz))
-    fx, fy, fz = gx - x0, gy - y0, gz - z0
-    value = 0.0
-    for c in range(8):
-        dx, dy, dz = c & 1, (c >> 1) & 1, (c >> 2) & 1
-        buf, x, y, z = _voxel(lookup, lo, res, x0 + dx, y0 + dy, z0 + dz)
-        if buf < 0 or weight[buf, z, y, x] <= 0:
-            return np.nan
-        r = (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy) * (fz if dz else 1.0 - fz)
-        value += r * tsdf[buf, z, y, x]
-    return value
-
-
-@numba.njit(cache=True)
-def _refine(tsdf, weight, lookup, lo, res, o, d, voxel, ta, tb, fa, fb):  # pragma: no cover
-    """The crossing in [ta, tb] from trilinear TSDF values (two steps of regula falsi), or
-    the nearest-voxel estimate when the trilinear ones do not bracket a crossing."""
-    guess = (tb * fa - ta * fb) / (fa - fb)
-    ga = _trilinear(tsdf, weight, lookup, lo, res, o, d, ta, voxel)
-    gb = _trilinear(tsdf, weight, lookup, lo, res, o, d, tb, voxel)
-    if not (ga > 0 and gb <= 0):
-        return guess
-    for _ in range(2):
-        t = (tb * ga - ta * gb) / (ga - gb)
-        g = _trilinear(tsdf, weight, lookup, lo, res, o, d, t, voxel)
-        if not np.isfinite(g):
-            return t
-        if g > 0:
-            ta, ga = t, g
-        else:
-            tb, gb = t, g
-    return (tb * ga - ta * gb) / (ga - gb)
-
-
-@numba.njit(cache=True)
 def _march(tsdf, weight, lookup, lo, o, d, t, t_end, voxel, res, trunc, w_min):  # pragma: no cover
     """Depth of the first +/- zero crossing of a trusted voxel along o + t d, 0 if none.
 
-    Open3D's march: a missing block is skipped by one block length, a voxel (the nearest to
-    the point) moves the ray by its TSDF times the truncation, at least one voxel; the
-    crossing is then refined on the trilinear TSDF."""
+    Open3D's march: a missing block is skipped by one block length, a voxel (the one holding
+    the point) moves the ray by its TSDF times the truncation, at least one voxel."""
     block = voxel * res
     t_prev, tsdf_prev, value = t, -1.0, 1.0
     while t < t_end:
-        ix = int(np.floor((o[0] + t * d[0]) / voxel + 0.5))
-        iy = int(np.floor((o[1] + t * d[1]) / voxel + 0.5))
-        iz = int(np.floor((o[2] + t * d[2]) / voxel + 0.5))
-        buf, x, y, z = _voxel(lookup, lo, res, ix, iy, iz)
+        p0, p1, p2 = o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]
+        b0, b1, b2 = int(np.floor(p0 / block)), int(np.floor(p1 / block)), int(np.floor(p2 / block))
+        i0, i1, i2 = b0 - lo[0], b1 - lo[1], b2 - lo[2]
+        buf = -1
+        if 0 <= i0 < lookup.shape[0] and 0 <= i1 < lookup.shape[1] and 0 <= i2 < lookup.shape[2]:
+            buf = lookup[i0, i1, i2]
         if buf < 0:
             t_prev = t
             t += block
             continue
+        x = min(max(int((p0 - b0 * block) / voxel), 0), res - 1)
+        y = min(max(int((p1 - b1 * block) / voxel), 0), res - 1)
+        z = min(max(int((p2 - b2 * block) / voxel), 0), res - 1)
         tsdf_prev, value = value, tsdf[buf, z, y, x]
         if value <= 0 and tsdf_prev > 0 and weight[buf, z, y, x] >= w_min:
-            return _refine(tsdf, weight, lookup, lo, res, o, d, voxel, t_prev, t, tsdf_prev, value)
+            return (t * tsdf_prev - t_prev * value) / (tsdf_prev - value)
         t_prev = t
         t += max(value * trunc, voxel)
     return 0.0

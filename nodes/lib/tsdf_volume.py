@@ -306,21 +306,20 @@ class TsdfVolume:
         normal are unchanged by the shift, as the rays move with the camera.
 
         Depth alone (what a tracker needs) is rendered on the CPU by `tsdf_raycast` (Open3D's
-        march without its copy of the whole block map per call, reading the nearest voxel and
-        refining on the trilinear TSDF: no shift needed); colour, vertex or normal maps (or
-        another device) by Open3D, with the shift.
+        march without its copy of the whole block map per call); colour, vertex or normal maps
+        (or another device) by Open3D.
         """
         if self.active_blocks == 0:
             return Raycast(depth=np.zeros((height, width), np.float32))
         blocks = self._search_blocks(all_blocks)
         color = color and self.color
         T = np.array(T_map_camera, dtype=np.float64)
+        T[:3, 3] += 0.5 * self.voxel_size
         depth_max = self.depth_max if depth_max is None else depth_max
         if self.numba_kernels and not (color or vertex or normal) and self._to is None:
             return Raycast(
                 self._depth_view(blocks, T, intrinsics, width, height, depth_min, depth_max)
             )
-        T[:3, 3] += 0.5 * self.voxel_size
         attributes = ["depth"]
         attributes += ["color"] * color + ["vertex"] * vertex + ["normal"] * normal
         extrinsic = o3c.Tensor(se3.inv(T))
