@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from rvdslam.nodes.lib import camera, se3
@@ -37,13 +38,32 @@ def point_to_plane_information(points: np.ndarray, normals: np.ndarray) -> np.nd
     return (J * w[:, None]).T @ J
 
 
+def smoothed_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
+    """The mean depth over each `size` x `size` window whose pixels are all valid, else 0:
+    normals of raw depth carry its noise into every direction of the information."""
+    z = np.asarray(depth_m, dtype=np.float32)
+    valid = (z > 0).astype(np.float32)
+    total = cv2.boxFilter(z * valid, -1, (size, size), normalize=False)
+    count = cv2.boxFilter(valid, -1, (size, size), normalize=False)
+    full = (count > size * size - 0.5) & (valid > 0)
+    return np.where(full, total / np.maximum(count, 1.0), 0.0).astype(np.float32)
+
+
+# Rendered 2 m views, weakest / strongest eigenvalue with raw normals -> normals of depth
+# smoothed 5 x 5 (Kinect-like noise): sphere 2.2e-3 -> 8.4e-5 (noise-free 1.5e-4), upper stage
+# end-on 2.6e-3 -> 1.1e-4; geo, box_wing, cubesat, debris 0.04-0.16 -> 0.022-0.11. Raw normals
+# put the sphere at the 3e-3 threshold, so its frames were flagged at random.
+SMOOTH_PX = 5
+
+
 def surface_information(
     depth_m: np.ndarray, K: np.ndarray, stride: int = 4, max_normal_angle_deg: float = 80.0
 ) -> np.ndarray:
     """Point-to-plane information of a depth image (metres, 0 invalid), every `stride`-th
-    pixel; normals by central differences, grazing ones (beyond `max_normal_angle_deg` from
-    the ray: mostly depth edges) left out."""
-    z = np.asarray(depth_m, dtype=np.float32)[::stride, ::stride]
+    pixel of the depth smoothed over SMOOTH_PX (`smoothed_depth`); normals by central
+    differences, grazing ones (beyond `max_normal_angle_deg` from the ray: mostly depth
+    edges) left out."""
+    z = smoothed_depth(depth_m, SMOOTH_PX)[::stride, ::stride]
     z = np.where(z > 0, z, np.nan)
     Ks = K.astype(np.float64).copy()
     Ks[:2] /= stride

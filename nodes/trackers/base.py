@@ -107,10 +107,10 @@ class Tracker(Processor):
             if self.constrains_motion and self.params.degenerate_ratio > 0:
                 motion, degenerate = self._constrain(msg, motion)
             self.T_map_camera = self.T_map_camera @ motion.T_prev_curr
-            if degenerate:  # learn only from well-constrained motions
-                self.spin.coast(msg.stamp, self.T_map_camera)
-            else:
-                self.spin.update(motion.T_prev_curr, msg.stamp, self.T_map_camera)
+            # A degenerate view's motion holds the prediction where it is unconstrained: the
+            # model learns the rest and keeps its own spin there (a sphere is degenerate in
+            # every frame once its normals are smoothed, and would otherwise never learn).
+            self.spin.update(motion.T_prev_curr, msg.stamp, self.T_map_camera)
         else:
             self.frames_lost += 1
             motion = self._coast(msg, motion)
