@@ -126,12 +126,15 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "bench" / "spin_limits")
     ap.add_argument("--plot", type=Path, help="write the ATE plot here (PNG)")
     ap.add_argument("--timeout", type=float, default=900.0, help="per run [s]")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE",
+                    help="override for every run, e.g. camera.duration_deg=120 (a longer arc, so "
+                    "that the fastest spins give more than 5 frames)")  # fmt: skip
     ap.add_argument("--report-only", action="store_true", help="analyse the runs already there")
     args = ap.parse_args()
     grid = {axis: v for axis, v in (("camera.target", args.targets), ("tracker.type",
             args.trackers), ("camera.spin_rate_dps", args.rates)) if v}  # fmt: skip
     if not args.report_only:
-        sweep(SWEEP, args.out, [], grid, args.timeout)
+        sweep(SWEEP, args.out, args.set, grid, args.timeout)
     rows = points(args.out)
     found = limits(rows)
     for (target, trk), (best, _) in found.items():
