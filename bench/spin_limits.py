@@ -52,39 +52,37 @@ def tracks(row: dict[str, Any]) -> bool:
     return bool(h["ate_rmse_m"] < ATE_MAX_M and h["lost_fraction"] < LOST_MAX)
 
 
-def limits(rows: list[dict[str, Any]]) -> dict[tuple[str, str], tuple[float | None, float | None]]:
-    """Per (target, tracker): the highest rate that tracks with every slower rate tracking too,
-    and the lowest rate that does not (None: none in the range)."""
-    out: dict[tuple[str, str], tuple[float | None, float | None]] = {}
+def limits(rows: list[dict[str, Any]]) -> dict[tuple[str, str], tuple[float | None, list[float]]]:
+    """Per (target, tracker): the highest rate that tracks (None: none), and every rate that
+    does not. A failure below the highest tracked rate is drift over the many frames of a slow
+    spin, not the spin's speed (the same arc in more, smaller steps)."""
+    out: dict[tuple[str, str], tuple[float | None, list[float]]] = {}
     for key in sorted({(r["target"], r["tracker"]) for r in rows}):
-        ordered = sorted((r for r in rows if (r["target"], r["tracker"]) == key),
-                         key=lambda r: r["dps"])  # fmt: skip
-        best, first_fail = None, None
-        for r in ordered:
-            if not tracks(r):
-                first_fail = r["dps"]
-                break
-            best = r["dps"]
-        out[key] = (best, first_fail)
+        mine = sorted((r for r in rows if (r["target"], r["tracker"]) == key),
+                      key=lambda r: r["dps"])  # fmt: skip
+        good = [r["dps"] for r in mine if tracks(r)]
+        out[key] = (good[-1] if good else None, [r["dps"] for r in mine if not tracks(r)])
     return out
 
 
 def table(rows: list[dict[str, Any]], found: dict) -> str:
-    """Markdown: a row per target, a column per tracker: the limit and the ATE there."""
+    """Markdown: a row per target, a column per tracker: the limit, ATE and per-frame rotation
+    error there, and the rates that failed."""
     trackers = sorted({r["tracker"] for r in rows})
     lines = ["| target | " + " | ".join(trackers) + " |", "|---" * (len(trackers) + 1) + "|"]
     for target in sorted({r["target"] for r in rows}):
         cells = []
         for trk in trackers:
-            best, fail = found.get((target, trk), (None, None))
+            best, failed = found.get((target, trk), (None, []))
+            fails = ", ".join(f"{f:g}" for f in failed)
             if best is None:
-                cells.append(f"none (fails at {fail:g})" if fail else "-")
-            else:
-                h = next(r["headline"] for r in rows
-                         if (r["target"], r["tracker"], r["dps"]) == (target, trk, best))  # fmt: skip
-                above = f"; fails at {fail:g}" if fail else "; no failure in range"
-                cells.append(f"**{best:g}** ({h['ate_rmse_m'] * 1e3:.1f} mm, "
-                             f"{h['rpe_frame_rot_rmse_deg']:.2f} deg/frame{above})")  # fmt: skip
+                cells.append(f"none (fails at {fails})" if failed else "-")
+                continue
+            h = next(r["headline"] for r in rows
+                     if (r["target"], r["tracker"], r["dps"]) == (target, trk, best))  # fmt: skip
+            cells.append(f"**{best:g}** ({h['ate_rmse_m'] * 1e3:.1f} mm, "
+                         f"{h['rpe_frame_rot_rmse_deg']:.2f} deg/frame"
+                         f"{'; fails at ' + fails if failed else ''})")  # fmt: skip
         lines.append(f"| {target} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
