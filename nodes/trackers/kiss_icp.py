@@ -36,6 +36,18 @@ class KissIcpParams(TrackerParams):
     max_num_threads: int = Field(
         1, ge=0, description="ICP threads (0: all cores; 1: bit-for-bit repeatable)"
     )
+    # Off for KISS-ICP: its point-to-map alignment is constrained by the local map (several
+    # views), not by the one view the base analyses. Bench scene at 10 deg/s, one revolution,
+    # in-process, with the view analysis at 3e-3: box_wing 17.6 -> 44.3 mm ATE (14 frames
+    # flagged), cubesat 104.6 -> 409.7 mm (115), upper_stage 1018 -> 984 mm but end drift
+    # 59 -> 125 deg; rgbd_odometry gains (upper_stage 440 -> 20 mm) and keeps it.
+    degenerate_ratio: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="a direction whose view information is below this fraction of the "
+        "strongest keeps the motion model's prediction (0: off, the default here) [1]",
+    )
     stride: int = Field(2, ge=1, description="back-project every stride-th pixel [px]")
     min_points: int = Field(
         200, ge=1, description="tracking lost when fewer points are left after voxelising"
