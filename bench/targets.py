@@ -37,10 +37,12 @@ WHOLE_IMAGE = ["box.u_min=0", "box.u_max=10000", "box.v_min=0", "box.v_max=10000
 LANES = (("odometry", "metrics_odometry.json"), ("pose_graph", "metrics.json"))
 
 
-def sweep(what: Path, out: Path, sets: list[str], grid: dict[str, str], timeout: float) -> None:
+def sweep(
+    what: Path, out: Path, sets: list[str], grid: dict[str, str], timeout: float, jobs: int = 1
+) -> None:
     """`rvdslam sweep` of a sweep file or graph `what` into `out` (resuming what is there)."""
     cmd = [sys.executable, "-m", "rvdslam.runtime.cli", "sweep", str(what), "--out", str(out)]
-    cmd += ["--quiet", "--timeout", str(timeout)]
+    cmd += ["--quiet", "--timeout", str(timeout), "--jobs", str(jobs)]
     for s in sets:
         cmd += ["--set", s]
     for axis, values in grid.items():
@@ -117,18 +119,19 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=REDKITCHEN, help="real TUM folder ('' : skip)")
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "bench" / "targets")
     ap.add_argument("--timeout", type=float, default=3600.0, help="per run [s]")
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once (accuracy figures only)")
     args = ap.parse_args()
     tag = f"{args.motion}-{args.spin:g}dps-{args.degrees:g}deg"
     scen = [f"camera.spin_rate_dps={args.spin}", f"camera.duration_deg={args.degrees}",
             f"camera.motion={args.motion}"]  # fmt: skip
     grid = {"camera.target": args.targets, "tracker.type": args.trackers}
-    sweep(SWEEP, args.out / tag, scen, grid, args.timeout)
+    sweep(SWEEP, args.out / tag, scen, grid, args.timeout, args.jobs)
     rows = results(args.out / tag)
     if str(args.data) and (args.data / "groundtruth.txt").is_file():
         real = ["camera.type=tum_reader", f"camera.path={args.data.resolve()}", *WHOLE_IMAGE,
                 "eval.gt_mesh=''"]  # fmt: skip
         kitchen = args.out / f"real-{args.data.name}"
-        sweep(GRAPH, kitchen, real, {"tracker.type": args.trackers}, args.timeout)
+        sweep(GRAPH, kitchen, real, {"tracker.type": args.trackers}, args.timeout, args.jobs)
         rows += results(kitchen, target=args.data.name)
         peer = open3d_dense_slam(args.data)
         rows.append({"target": args.data.name, "tracker": "open3d_dense_slam", "lane": "odometry",
