@@ -40,15 +40,21 @@ def test_default_graph_end_to_end(tmp_path: Path) -> None:
     assert s["status"] == "completed" and not s["failures"]
     assert {n["state"] for n in s["nodes"].values()} == {"stopped"}
     assert s["nodes"]["camera"]["out"] == 45
-    assert s["nodes"]["mapper"]["links"]["frames"]["received"] == 45
+    assert s["nodes"]["graph"]["links"]["frames"]["received"] == 45
+    assert s["nodes"]["mapper"]["links"]["keyframes"]["received"] >= 2  # first and last
     stamps, poses = tum.read_trajectory(out / "trajectory.txt")
     gt_stamps, gt = tum.read_trajectory(out / "groundtruth.txt")
     assert len(stamps) == 45 and np.array_equal(stamps, gt_stamps)
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)  # starts at the map origin
+    odo_stamps, _ = tum.read_trajectory(out / "odometry.txt")  # the tracker's own, beside it
+    assert np.array_equal(odo_stamps, stamps)
     mesh = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
     assert len(mesh.triangles) > 1000
     m = s["metrics"]["eval"]
     print({k: m[k] for k in ("ate_rmse_m", "drift_rot_deg", "accuracy_median_m", "completeness")})
-    assert m["ate_rmse_m"] < 0.02  # DIFODO over 6 degrees; measured value in the closing note
+    # frame-to-model tracking and the pose graph over 6 degrees: 2.1 mm measured (odometry
+    # 1.4 mm); 10 mm is a failed alignment, not noise
+    assert m["ate_rmse_m"] < 0.01
+    assert s["metrics"]["eval_odometry"]["ate_rmse_m"] < 0.01
     assert m["accuracy_median_m"] < 0.01
     assert (out / "graph.yaml").exists() and (out / "metrics.json").exists()
