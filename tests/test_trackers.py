@@ -225,12 +225,27 @@ def test_lost_frame_holds_the_pose_without_coasting(kitchen: list[RGBDFrame]) ->
 
 @pytest.mark.parametrize("name", list(DEPTH_TRACKERS))
 def test_rejected_jump_does_not_become_the_reference(kitchen: list[RGBDFrame], name: str) -> None:
-    """A frame 1.3 s later (a 'jump' of 0.17 m, 25 deg) is lost; the next one tracks as usual."""
+    """A frame stamped as the next but showing 1.3 s later (a 'jump' of 0.17 m, 25 deg in one
+    frame period) is lost; the next one tracks as usual."""
     tracker = DEPTH_TRACKERS[name]()
-    poses = run(tracker, [kitchen[0], kitchen[1], kitchen[40], kitchen[2], kitchen[3]])
+    jump = kitchen[40].replace(stamp=kitchen[2].stamp)  # a gap in time would make it plausible
+    poses = run(tracker, [kitchen[0], kitchen[1], jump, kitchen[2], kitchen[3]])
     assert [p.tracking_ok for p in poses] == [True, True, False, True, True]
     fresh = run(DEPTH_TRACKERS[name](), kitchen[:4])
     assert np.linalg.norm(poses[4].T[:3, 3] - fresh[3].T[:3, 3]) < 0.003
+
+
+@pytest.mark.parametrize("make", [Difodo, ModelTracker], ids=["difodo", "model_tracker"])
+def test_dropped_frames_are_not_jumps(arc: list[RGBDFrame], make: type[Tracker]) -> None:
+    """A realtime run that dropped 7 of every 8 frames before the tracker: each step spans
+    8 frame periods (4.2 deg, 0.12 m of camera motion, beyond the one-period gate of 0.10 m),
+    and the gate scales with the time since the previous frame, so the steps are tracked.
+    Without the scaling the model tracker lost 6 of 13 frames here (254 mm ATE)."""
+    kept = [*arc[:6], *arc[6::8]]
+    poses = run_any(make(), kept)
+    assert all(p.tracking_ok for p in poses)
+    ate, _, _ = errors(poses, kept)
+    assert ate < 0.01, ate  # measured: difodo 2.9 mm, model tracker 2.2 mm
 
 
 @pytest.mark.parametrize("make", [KissIcp, RgbdOdometry], ids=["kiss_icp", "rgbd_odometry"])

@@ -92,6 +92,8 @@ class Tracker(Processor):
         self.frames_seen = 0
         self.frames_lost = 0
         self.frames_degenerate = 0
+        self._prev_stamp: float | None = None  # stamp of the previous frame [s]
+        self._period = 0.0  # the smallest gap between stamps so far [s] (0: none yet)
         self.spin = ConstantSpin(getattr(self.params, "motion_window", 1))
 
     def estimate(self, frame: RGBDFrame) -> Motion:
@@ -101,7 +103,8 @@ class Tracker(Processor):
     def process(self, port: str, msg: RGBDFrame) -> Emitted:
         motion = self.estimate(msg)
         self.frames_seen += 1
-        ok = motion.T_prev_curr is not None and self._plausible(motion.T_prev_curr)
+        steps = self._periods_since(msg.stamp)
+        ok = motion.T_prev_curr is not None and self._plausible(motion.T_prev_curr, steps)
         degenerate = False
         if ok:
             if self.constrains_motion and self.params.degenerate_ratio > 0:
@@ -175,12 +178,24 @@ class Tracker(Processor):
         base rejected (an implausible jump) never becomes the reference.
         """
 
-    def _plausible(self, T: np.ndarray) -> bool:
+    def _periods_since(self, stamp: float) -> float:
+        """Frame periods since the previous frame (1 without a gap): a realtime run that
+        dropped frames before the tracker sees larger steps, which are not jumps. The period
+        is the smallest gap between stamps seen so far."""
+        gap = stamp - self._prev_stamp if self._prev_stamp is not None else 0.0
+        self._prev_stamp = stamp
+        if gap <= 0:
+            return 1.0
+        self._period = min(self._period or gap, gap)
+        return max(1.0, gap / self._period)
+
+    def _plausible(self, T: np.ndarray, steps: float = 1.0) -> bool:
+        """Finite, and within the per-frame jump limits times the frame periods it spans."""
         p = self.params
         return bool(
             np.all(np.isfinite(T))
-            and np.linalg.norm(T[:3, 3]) <= p.max_jump_m
-            and np.degrees(se3.rotation_angle(T)) <= p.max_jump_deg
+            and np.linalg.norm(T[:3, 3]) <= p.max_jump_m * steps
+            and np.degrees(se3.rotation_angle(T)) <= p.max_jump_deg * steps
         )
 
     def summary(self) -> dict[str, Any]:

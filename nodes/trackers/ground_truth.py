@@ -50,5 +50,5 @@ class GroundTruth(Tracker):
         # (a general inverse, so rounding in the composed pose does not grow).
         return Motion(np.linalg.inv(self.T_map_camera) @ self.T_map_gt @ gt, quality=1.0)
 
-    def _plausible(self, T: np.ndarray) -> bool:
+    def _plausible(self, T: np.ndarray, steps: float = 1.0) -> bool:
         return bool(np.all(np.isfinite(T)))
