@@ -136,7 +136,7 @@ def test_record_help_errors_and_a_short_recording(tmp_path: Path) -> None:
         "--set",
         "camera.height=48",
         "--set",
-        "tracker.ctf_levels=3",
+        "tracker.voxel_size=0.01",
         "--out",
         str(out),
     )

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from rvdslam.nodes.lib import camera, se3
@@ -24,7 +23,7 @@ from rvdslam.nodes.lib import camera, se3
 DIRECTIONS = ("x", "y", "z", "rx", "ry", "rz")
 
 
-def axial_noise_m(z: np.ndarray) -> np.ndarray:
+def axial_noise_m(z: float | np.ndarray) -> np.ndarray:
     """Standard deviation of structured-light depth at range z [m] (Nguyen et al. 2012,
     Kinect: 1.2 mm + 1.9 mm (z - 0.4 m)^2; 1.6 mm at 0.9 m, 6.0 mm at 2 m)."""
     return 0.0012 + 0.0019 * (np.asarray(z) - 0.4) ** 2
@@ -41,6 +40,8 @@ def point_to_plane_information(points: np.ndarray, normals: np.ndarray) -> np.nd
 def smoothed_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
     """The mean depth over each `size` x `size` window whose pixels are all valid, else 0:
     normals of raw depth carry its noise into every direction of the information."""
+    import cv2  # here, not at import: `rvdslam check` and `nodes` load no OpenCV
+
     z = np.asarray(depth_m, dtype=np.float32)
     valid = (z > 0).astype(np.float32)
     total = cv2.boxFilter(z * valid, -1, (size, size), normalize=False)

@@ -257,6 +257,7 @@ class TsdfVolume:
         r = self.block_resolution
         tsdf = self.grid.attribute("tsdf").numpy().reshape(-1, r, r, r)
         weight = self.grid.attribute("weight").numpy().reshape(-1, r, r, r)
+        image: np.ndarray
         if color is None:
             voxels, image = np.zeros((0, r, r, r, 3), np.uint16), np.zeros((1, 1, 3), np.uint8)
         else:
