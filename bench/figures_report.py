@@ -1,6 +1,6 @@
 """README figure: the main job's report.png (the `report` node of graphs/default.yaml).
 
-Runs the main job (`rvdslam run default`: one revolution, DIFODO, 5 mm TSDF) into a run folder
+Runs the main job (`rvdslam run default`: one revolution, frame-to-model tracking, pose graph, key-frame TSDF) into a run folder
 (default bench/build/report-run) and copies its report.png to bench/figures/report.png; with
 --run-dir copies from a run that already exists. Prints the run's headline figures.
 
