@@ -8,6 +8,7 @@
 name: difodo-levels
 graph: default.yaml
 set:
+  - tracker.type=difodo  # the default graph's tracker is the model tracker
   - camera.duration_deg=90
 grid:
   tracker.ctf_levels: [3, 4, 5]

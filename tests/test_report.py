@@ -2,8 +2,10 @@
 `rvdslam eval` on the run's files reproduces its metrics.json; `view` without a display serves
 the web viewer.
 
-One short run of the default graph serves every test here: a 3 degree arc (22 frames) with
-KISS-ICP in place of DIFODO, whose numba kernels take about a minute to compile on a cold cache.
+One short run of the default graph serves every test here: a 6 degree arc (45 frames) with
+KISS-ICP in place of the model tracker, whose numba kernels take about a minute to compile on a
+cold cache. On 3 degrees the key-frame map got two key frames and made no mesh (its weight
+threshold is 2), so there was no mesh to evaluate; 6 degrees give it one.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import pytest
 
 from tests.conftest import CLI, REPO, rvdslam
 
-ARGS = "--set camera.duration_deg=3 --set tracker.type=kiss_icp"
+ARGS = "--set camera.duration_deg=6 --set tracker.type=kiss_icp"
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +63,7 @@ def test_the_run_leaves_a_report_and_a_viewer_recording(run: tuple[Path, str]) -
     width, height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
     assert (width, height) == (1600, 900)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["nodes"]["report"]["summary"]["poses"] == 22
+    assert summary["nodes"]["report"]["summary"]["poses"] == 45
     assert summary["nodes"]["report"]["summary"]["rate_series"] >= 5  # telemetry reached it
     res = rvdslam("view", str(out), "--verify")
     assert res.returncode == 0, res.stdout + res.stderr
