@@ -212,6 +212,17 @@ def _loop_pair(scenario: Scenario, graph: PoseGraph, old: int, new: int, T_odom_
     return a, b, fb.gt_pose
 
 
+def _assert_true_loop_accepted(scenario: Scenario, graph: PoseGraph, label: str) -> None:
+    """The view a revolution after frame 0, from the true prediction, is accepted as a loop
+    and its alignment is within 1 deg of the truth."""
+    a, b, truth = _loop_pair(scenario, graph, 0, FRAMES, scenario.frame(FRAMES).gt_pose)
+    true, evidence = graph.verify_loop(b, a)
+    print(label, evidence)
+    assert true.accepted, evidence
+    error = se3.inv(se3.inv(a.T_odom) @ truth) @ true.T_target_source
+    assert np.degrees(se3.rotation_angle(error)) < 1.0
+
+
 def test_symmetric_false_loop_refused_true_loop_accepted() -> None:
     """Issue 12: on a near-symmetric body fitness and RMSE do not tell a false loop from a
     true one. The upper stage (flat spin, 24 deg/s, no lab): a view matched against the
@@ -227,12 +238,7 @@ def test_symmetric_false_loop_refused_true_loop_accepted() -> None:
     print("false", evidence)
     assert not false.accepted and false.reason.startswith("ambiguous")
     assert evidence["rival_deg"] > 170  # the other answer is the truth, half a turn away
-    a, b, truth = _loop_pair(scenario, graph, 0, FRAMES, scenario.frame(FRAMES).gt_pose)
-    true, evidence = graph.verify_loop(b, a)
-    print("true", evidence)
-    assert true.accepted, evidence
-    error = se3.inv(se3.inv(a.T_odom) @ truth) @ true.T_target_source
-    assert np.degrees(se3.rotation_angle(error)) < 1.0
+    _assert_true_loop_accepted(scenario, graph, "true")
 
 
 def test_never_worse_than_its_odometry_on_the_stage_at_high_spin() -> None:
@@ -285,9 +291,4 @@ def test_false_loop_on_the_sphere_refused_true_loop_on_box_wing_accepted(offset:
     print("sphere", evidence)
     assert not false.accepted, evidence
     box_wing = Scenario(target="box_wing", background=False, spin_rate_dps=SPIN_DPS)
-    a, b, truth = _loop_pair(box_wing, graph, 0, FRAMES, box_wing.frame(FRAMES).gt_pose)
-    true, evidence = graph.verify_loop(b, a)
-    print("box_wing", evidence)
-    assert true.accepted, evidence
-    error = se3.inv(se3.inv(a.T_odom) @ truth) @ true.T_target_source
-    assert np.degrees(se3.rotation_angle(error)) < 1.0
+    _assert_true_loop_accepted(box_wing, graph, "box_wing")
