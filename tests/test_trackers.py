@@ -223,6 +223,21 @@ def test_lost_frame_holds_the_pose_without_coasting(kitchen: list[RGBDFrame]) ->
     np.testing.assert_array_equal(poses[2].T, poses[1].T)
 
 
+def test_lost_frame_after_dropped_frames_coasts_over_the_gap(kitchen: list[RGBDFrame]) -> None:
+    """A lost frame 8 periods after the last one (7 dropped before the tracker): the model's
+    prediction spans the 8 periods (about 40 mm here) and is gated as a tracked step over 8
+    periods is, so the pose coasts over the gap instead of holding (the 8 mm per-period
+    limit alone would refuse it)."""
+    blank = kitchen[9].replace(depth=np.zeros_like(kitchen[9].depth))
+    poses = run(KissIcp(max_jump_m=0.008), [kitchen[0], kitchen[1], blank])
+    assert [p.tracking_ok for p in poses] == [True, True, False]
+    step = se3.inv(poses[0].T) @ poses[1].T
+    dt = (kitchen[9].stamp - kitchen[1].stamp) / (kitchen[1].stamp - kitchen[0].stamp)
+    coasted = poses[1].T @ se3.exp(se3.log(step) * dt)
+    assert np.linalg.norm(coasted[:3, 3] - poses[1].T[:3, 3]) > 0.008  # beyond one period
+    np.testing.assert_allclose(poses[2].T, coasted, atol=1e-9)
+
+
 @pytest.mark.parametrize("name", list(DEPTH_TRACKERS))
 def test_rejected_jump_does_not_become_the_reference(kitchen: list[RGBDFrame], name: str) -> None:
     """A frame stamped as the next but showing 1.3 s later (a 'jump' of 0.17 m, 25 deg in one

@@ -43,20 +43,21 @@ class ConstantSpin:
         by 0.4 deg per frame and the pose coasted on it through the next lost frames."""
         return np.median(self._twists, axis=0) if self._twists else np.zeros(6)
 
-    def _dt(self, stamp: float) -> float:
-        """Seconds since the last accepted frame (1 for streams without time stamps)."""
+    def seconds_to(self, stamp: float) -> float:
+        """Seconds from the model's last frame to `stamp` (1 for streams without time
+        stamps, or a stamp not after it)."""
         if self._stamp is None or not stamp > self._stamp:
             return 1.0
         return stamp - self._stamp
 
     def predict(self, stamp: float) -> np.ndarray:
         """T_last_curr: the motion expected from the last accepted frame to `stamp`."""
-        return se3.exp(self.rate() * self._dt(stamp))
+        return se3.exp(self.rate() * self.seconds_to(stamp))
 
     def update(self, T_last_curr: np.ndarray, stamp: float, T_map_curr: np.ndarray) -> None:
         """Learn from an accepted motion (the first frame only sets the clock)."""
         if self._stamp is not None:
-            dt = self._dt(stamp)
+            dt = self.seconds_to(stamp)
             xi = se3.log(T_last_curr)
             self._twists.append(xi / dt)
             R, t = self._T_map_last[:3, :3], self._T_map_last[:3, 3]

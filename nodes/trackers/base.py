@@ -157,11 +157,14 @@ class Tracker(Processor):
     def _coast(self, frame: RGBDFrame, motion: Motion) -> Motion:
         """A lost frame's pose: carried by the spin model's prediction when it is ready,
         plausible and `coast_lost` is on (the target keeps turning while the tracker cannot
-        see it), else held; `T_prev_curr` of the returned Motion is the step taken (identity if held)."""
+        see it), else held; `T_prev_curr` of the returned Motion is the step taken (identity
+        if held). The prediction spans the time since the model's last frame, and is gated
+        as a tracked step over that many frame periods is: frames dropped before a lost one
+        are coasted over, not held (a 1-period gate held them and the pose fell behind)."""
         step = np.eye(4)
         if self.constrains_motion and self.params.coast_lost and self.spin.ready:
             step = self.spin.predict(frame.stamp)
-            if not self._plausible(step):  # a glitch in time (a frame 1.3 s ahead): hold
+            if not self._plausible(step, self._periods(self.spin.seconds_to(frame.stamp))):
                 return motion._replace(T_prev_curr=np.eye(4))
             self.T_map_camera = self.T_map_camera @ step
             self.spin.coast(frame.stamp, self.T_map_camera)
@@ -184,10 +187,13 @@ class Tracker(Processor):
         is the smallest gap between stamps seen so far."""
         gap = stamp - self._prev_stamp if self._prev_stamp is not None else 0.0
         self._prev_stamp = stamp
-        if gap <= 0:
-            return 1.0
-        self._period = min(self._period or gap, gap)
-        return max(1.0, gap / self._period)
+        if gap > 0:
+            self._period = min(self._period or gap, gap)
+        return self._periods(gap)
+
+    def _periods(self, seconds: float) -> float:
+        """`seconds` in frame periods, at least 1 (1 before a period is known)."""
+        return max(1.0, seconds / self._period) if self._period > 0 else 1.0
 
     def _plausible(self, T: np.ndarray, steps: float = 1.0) -> bool:
         """Finite, and within the per-frame jump limits times the frame periods it spans."""
