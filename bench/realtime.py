@@ -129,10 +129,24 @@ def cause_figures(case: str, rate: float, rt: dict[str, Any]) -> None:
     busy_ms = 1000 * tracker["busy_s"] / max(tracker["in"], 1)
     period = f"< {1000 / rate:.0f} ms (one frame)"
     figure(f"{case}: tracker time per frame", busy_ms, "ms", goal=period)
-    cpu_ms = 1000 * tracker["cpu_s"] / max(tracker["in"], 1)
-    figure(f"{case}: tracker CPU per frame (its thread)", cpu_ms, "ms", goal=period)
+    for name in ("box", "tracker"):
+        if name in rt["nodes"]:
+            latency_split(case, name, rt["nodes"][name])
     figure(f"{case}: CPU time of the realtime run", rt["cpu_s"], "s")
     figure(f"{case}: load average (1 min)", os.getloadavg()[0], "")
+
+
+def latency_split(case: str, name: str, node: dict[str, Any]) -> None:
+    """Where a node's share of the latency goes, per message: queued before it took the
+    message, then in `process` on a core, waiting for a core, or blocked (the GIL)."""
+    n = max(node["in"], 1)
+    queued, busy, cpu, core = (
+        1000 * node.get(k, 0.0) / n for k in ("waited_s", "busy_s", "cpu_s", "core_wait_s")
+    )
+    figure(f"{case}: {name} queued per frame", queued, "ms")
+    figure(f"{case}: {name} on a core per frame (CPU)", cpu, "ms")
+    figure(f"{case}: {name} waiting for a core", core, "ms")
+    figure(f"{case}: {name} blocked (GIL) per frame", busy - cpu - core, "ms")
 
 
 def main() -> None:

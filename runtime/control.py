@@ -51,15 +51,17 @@ class ControlServer:
             )
             for name in runners
         ]
+        self._info_key = keys.run_info(run, process)
         self._queryables.append(
             session.declare_queryable(
-                keys.run_info(run, process),
-                zenoh.handlers.Callback(self._answer_info, indirect=False),
+                self._info_key, zenoh.handlers.Callback(self._answer_info, indirect=False)
             )
         )
 
     def _answer_info(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, json.dumps(self._info(), default=str))
+        # on this process's own key, not the query's wildcard: replies on one key are
+        # consolidated to the latest, so with two process groups one of three went missing
+        query.reply(self._info_key, json.dumps(self._info(), default=str))
 
     def _answer(self, name: str, query: zenoh.Query) -> None:
         runner = self.runners[name]

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from rvdslam.runtime import threadclock
 from rvdslam.runtime.bus import InletGroup, Outlet
 from rvdslam.runtime.memory import release_freed_memory
 from rvdslam.runtime.node import Emitted, Node, Source, iter_emitted
@@ -49,6 +50,10 @@ class Counters:
     # CPU time of the node's thread in `process` (busy_s minus waiting for a core or the GIL;
     # native worker threads a library starts are not in it)
     cpu_s: float = 0.0
+    # of busy_s, how long the thread sat runnable waiting for a core (Linux; busy_s - cpu_s
+    # - core_wait_s is time blocked: in CPython mostly waiting for the GIL)
+    core_wait_s: float = 0.0
+    waited_s: float = 0.0  # messages' time between their producer's send and this node's take
     latency_s: float | None = None  # last message: now - capture time at the source
     latency_max_s: float = 0.0
     latencies_s: array = field(default_factory=lambda: array("d"))  # every message's, 8 B each
@@ -202,6 +207,7 @@ class NodeRunner:
             except Exception:
                 self.error = self.error or traceback.format_exc()
             release_freed_memory()  # what the node dropped is not held to the run's end
+            threadclock.close()
             self._on_exit(self)
 
     def _finish_after_error(self) -> None:
@@ -303,10 +309,14 @@ class NodeRunner:
             port, delivery = item
             self.counters.inputs[port] += 1
             self._capture = delivery.meta.get("cap")
-            t, cpu = time.perf_counter(), time.thread_time()
+            sent = delivery.meta.get("sent")
+            if isinstance(sent, float):
+                self.counters.waited_s += max(0.0, time.time() - sent)
+            t, cpu, queued = time.perf_counter(), time.thread_time(), threadclock.core_wait_s()
             emitted = self.node.process(port, delivery.msg)
             self.counters.busy_s += time.perf_counter() - t  # compute only, not waiting to emit
             self.counters.cpu_s += time.thread_time() - cpu
+            self.counters.core_wait_s += threadclock.core_wait_s() - queued
             self._emit(emitted)
             self._count()
             if self._capture is not None:
@@ -369,6 +379,8 @@ class NodeRunner:
             **latency_percentiles_ms(c.latencies_s),
             "busy_s": round(c.busy_s, 4),
             "cpu_s": round(c.cpu_s, 4),
+            "core_wait_s": round(c.core_wait_s, 4),
+            "waited_s": round(c.waited_s, 4),
             "first_at": c.first_at,
             "last_at": c.last_at,
             "resets": c.resets,
