@@ -13,16 +13,20 @@ import json
 import logging
 import os
 import sys
+from importlib.machinery import PathFinder
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console
 from rich.markup import escape
 
 from rvdslam.runtime.exits import EXIT_USAGE
-from rvdslam.runtime.graph import Graph, GraphError, load_graph
+from rvdslam.runtime.graph_errors import GraphError
 from rvdslam.runtime.package import package_version
+
+if TYPE_CHECKING:  # the graph module (pydantic, numpy) only where a graph is loaded
+    from rvdslam.runtime.graph import Graph
 
 console = Console(stderr=True, highlight=False, soft_wrap=True)
 log = logging.getLogger("rvdslam")
@@ -33,14 +37,31 @@ def plugin_commands() -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group="rvdslam.commands")}
 
 
+def module_file(name: str) -> Path | None:
+    """The source file of module `name`, found without running any of its packages.
+
+    `importlib.util.find_spec("a.b.c")` imports `a.b` first: for `rvdslam.runtime.sweep.cli`
+    that was the sweep package with pydantic and numpy, 0.1 s of `rvdslam --help`.
+    """
+    top, *rest = name.split(".")
+    spec = importlib.util.find_spec(top)
+    for i in range(len(rest)):
+        if spec is None or not spec.submodule_search_locations:
+            return None
+        spec = PathFinder.find_spec(
+            ".".join([top, *rest[: i + 1]]), spec.submodule_search_locations
+        )
+    return Path(spec.origin) if spec is not None and spec.origin else None
+
+
 def command_help(ep: EntryPoint) -> str:
     """First line of a command's docstring, read from its source: `--help` imports no command.
 
     Importing them all (Open3D, numba) made `rvdslam --help` take 2.6 s and 317 MB.
     """
     try:
-        spec = importlib.util.find_spec(ep.module)
-        tree = ast.parse(Path(spec.origin).read_text()) if spec and spec.origin else None
+        origin = module_file(ep.module)
+        tree = ast.parse(origin.read_text()) if origin else None
     except (ImportError, OSError, SyntaxError, ValueError):
         tree = None
     funcs = [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)] if tree else []
@@ -255,6 +276,7 @@ def report_graph_error(exc: GraphError) -> None:
 
 
 def _load(args: argparse.Namespace) -> Graph:
+    from rvdslam.runtime.graph import load_graph
     from rvdslam.runtime.graph_files import resolve_graph_arg
 
     args.graph = resolve_graph_arg(args.graph)  # a shipped graph by name: `run default`

@@ -24,14 +24,13 @@ from pydantic import ValidationError
 
 from rvdslam.runtime import yamlfile
 from rvdslam.runtime.codec import Compression
+from rvdslam.runtime.graph_errors import GraphError, GraphIssue
 from rvdslam.runtime.graph_schema import (
     COMPRESS_KEYS,
     MODES,
     NAME,
     NAME_RULE,
-    GraphError,
     GraphFile,
-    GraphIssue,
     InputEntry,
     Lines,
     MachineEntry,

@@ -1,4 +1,4 @@
-"""The graph file's schema as pydantic models, and its errors as `GraphIssue`s with file lines.
+"""The graph file's schema as pydantic models; its errors become `GraphIssue`s with file lines.
 
 The models say what may be written where (unknown keys are errors); `graph.py` then checks
 what needs the node classes (types, params, ports, wiring, cycles). Each pydantic error is
@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 from pydantic_core import ErrorDetails, PydanticCustomError
 
 from rvdslam.runtime.codec import COMPRESSIONS, Compression
+from rvdslam.runtime.graph_errors import GraphIssue
 from rvdslam.runtime.registry import did_you_mean
 
 MODES = ("lossless", "realtime")
@@ -29,31 +29,6 @@ ENDPOINT = re.compile(
 )
 ENDPOINT_RULE = "PROTOCOL/HOST:PORT with PROTOCOL tcp, udp, tls or quic, e.g. tcp/192.0.2.10:7447"
 Lines = dict[tuple[str, ...], int]
-
-
-@dataclass
-class GraphIssue:
-    """One problem in a graph file."""
-
-    message: str
-    node: str | None = None
-    field: str | None = None
-    line: int | None = None
-    hint: str | None = None
-
-    def format(self, file: str) -> str:
-        where = file + (f":{self.line}" if self.line else "")
-        what = ".".join(p for p in (self.node, self.field) if p)
-        text = f"{where}: " + (f"{what}: " if what else "") + self.message
-        return text + (f" ({self.hint})" if self.hint else "")
-
-
-class GraphError(Exception):
-    """A graph that must not run; `issues` says why, each naming file, node and field."""
-
-    def __init__(self, file: str, issues: list[GraphIssue]) -> None:
-        self.file, self.issues = file, issues
-        super().__init__("\n".join(i.format(file) for i in issues))
 
 
 def endpoint_problem(endpoint: object) -> str | None:

@@ -5,10 +5,12 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
-from rvdslam.runtime.graph import Graph
+if TYPE_CHECKING:  # not at run time: `rvdslam --help` imports this module (log filter)
+    from rvdslam.runtime.graph import Graph
 
 DEFAULT_ROOT = Path("runs")
 FILE_ONLY = "file_only"  # a log record with this set goes to run.log, not to the terminal

@@ -14,6 +14,9 @@ import pytest
 from tests.conftest import REPO
 
 HEAVY = ("open3d", "numba", "scipy", "meshio", "cv2")  # meshio, cv2: 0.1-0.5 s each
+# Zenoh and Rerun are for running: the viewer's module once loaded Zenoh through telemetry
+RUNNING = ("zenoh", "rerun")
+GRAPH = ("pydantic", "numpy")  # `--help` loads no graph: 0.2 of its 0.3 s (python -X importtime)
 
 # runs the CLI's main in this interpreter, then prints which heavy modules it loaded
 WRAPPER = """
@@ -30,7 +33,7 @@ print(f"LOADED:{{code or 0}}:" + ",".join(m for m in {heavy!r} if m in sys.modul
 def loaded_by(*argv: str) -> list[str]:
     """The heavy modules `rvdslam ARGV` imported, run in a fresh interpreter."""
     out = subprocess.run(
-        [sys.executable, "-c", WRAPPER.format(heavy=HEAVY), *argv],
+        [sys.executable, "-c", WRAPPER.format(heavy=HEAVY + RUNNING + GRAPH), *argv],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -55,4 +58,7 @@ def loaded_by(*argv: str) -> list[str]:
     ids=["check", "help", "nodes", "nodes-pose_graph", "nodes-model_tracker"],
 )
 def test_command_imports_no_heavy_library(argv: tuple[str, ...]) -> None:
-    assert loaded_by(*argv) == []
+    loaded = loaded_by(*argv)
+    assert [m for m in loaded if m not in GRAPH] == []
+    if argv == ("--help",):
+        assert loaded == []

@@ -17,7 +17,6 @@ from pydantic import Field
 from rvdslam.nodes.lib.messages import Mesh, Pose, RGBDFrame
 from rvdslam.runtime.messages import Status
 from rvdslam.runtime.node import Emitted, Params, Sink
-from rvdslam.runtime.telemetry import COLUMNS, cell
 
 # Entity paths: the 3D scene lives under `world` (the map frame, optical: x right, y down,
 # z forward), the 2D inputs before filtering under `input`, time series under `plots`, the
@@ -338,7 +337,9 @@ class RerunViewer(Sink):
 def status_table(statuses: dict[str, dict[str, Any]]) -> str:
     """The nodes' latest statuses as a markdown table, one row per node in arrival order
     (the telemetry publishes in graph order, so sources come first, as in the thesis);
-    the columns are `rvdslam status`'s."""
+    the columns are `rvdslam status`'s (imported here: the telemetry module loads Zenoh and
+    rich's live display, which `rvdslam check` and `nodes` need not)."""
+    from rvdslam.runtime.telemetry import COLUMNS, cell
 
     def md(text: str) -> str:
         return text.replace("|", "/").replace("\n", " ")[:60]
