@@ -20,8 +20,9 @@ import open3d.core as o3c
 import pytest
 
 from rvdslam.nodes.lib import metrics, se3
-from rvdslam.nodes.lib.messages import Mesh, PointCloud, PosedFrame, RGBDFrame
+from rvdslam.nodes.lib.messages import Mesh, PointCloud, Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
+from rvdslam.nodes.mappers.keyframe_tsdf import KeyframeTsdf
 from rvdslam.nodes.mappers.tsdf import Tsdf
 
 W, H = 512, 424
@@ -351,3 +352,36 @@ def test_volume_defaults_are_the_node_params() -> None:
     for name in ("voxel_size", "block_resolution", "block_count", "trunc", "depth_max"):
         assert getattr(a, name) == getattr(b, name)
     assert (a.weight_threshold, a.color) == (b.weight_threshold, b.color)
+
+
+def test_keyframe_mapper_keeps_its_key_frames_compressed_and_lossless(box_scene) -> None:
+    """The stored key frames are PNG: a rebuild at corrected poses gives the very mesh a fresh
+    mapper fuses from the original images at those poses."""
+    _, poses, depths = box_scene
+    frames = [posed(depths[i], poses[i], i) for i in range(4)]
+    mapper = KeyframeTsdf(voxel_size=0.01)
+    for f in frames:
+        mapper.process("keyframes", f)
+    for f in frames:
+        stored = mapper.keyframes[f.seq]
+        raw = f.depth.nbytes + f.color.nbytes
+        assert len(stored.payload) < raw / 4  # the box's frames: x10-20 measured
+        back = stored.frame()
+        np.testing.assert_array_equal(back.depth, f.depth)
+        np.testing.assert_array_equal(back.color, f.color)
+        np.testing.assert_array_equal(back.pose, f.pose)
+    shift = se3.make(t=[0.0, 0.01, 0.0])
+    for f in frames:
+        mapper.process("poses", Pose(seq=f.seq, T=shift @ f.pose))
+    rebuilt = dict(mapper.finish())["mesh"]
+    fresh = Tsdf(voxel_size=0.01)
+    for f in frames:
+        fresh.process("frames", f.replace(pose=shift @ f.pose))
+    expected = dict(fresh.finish())["mesh"]
+    assert mapper.rebuilds == 1
+
+    def rows(m: Mesh) -> np.ndarray:  # Open3D's parallel hash map orders the vertices freely
+        table = np.hstack([m.vertices, m.colors])
+        return table[np.lexsort(table.T[::-1])]
+
+    np.testing.assert_array_equal(rows(rebuilt), rows(expected))
