@@ -24,7 +24,9 @@ nodes:
   tracker:
     type: model_tracker
     inputs: {frames: box/frames}
-    params: {voxel_size: 0.005}
+    # room for the model from the start: a revolution fills 8,589 blocks of 8^3 voxels; the
+    # default 20,000 held 117 MB of voxels from the first frame (it doubles when full)
+    params: {voxel_size: 0.005, block_count: 10000}
   graph:
     type: pose_graph
     inputs: {frames: tracker/frames}
