@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -334,3 +336,37 @@ def test_trajectory_is_logged_in_bounded_pieces(tmp_path: Path) -> None:
     # consecutive pieces share their joint: drop the repeats to get the path once
     path = [x for i, x in enumerate(joined) if i == 0 or x != joined[i - 1]]
     np.testing.assert_allclose(path, xs, atol=1e-6)
+
+
+KEEPS_PANDAS_OUT = """
+import sys
+import numpy as np
+from rvdslam.nodes.lib.messages import Pose, RGBDFrame
+from rvdslam.nodes.sinks.rerun_viewer import RerunViewer
+from rvdslam.runtime.messages import Status
+from rvdslam.runtime.node import NodeContext
+from pathlib import Path
+node = RerunViewer(context=NodeContext(name="viewer", out_dir=Path(sys.argv[1])), jpeg_quality=80)
+depth = np.full((48, 64), 1000, np.uint16)
+color = np.zeros((48, 64, 3), np.uint8)
+node.process("frames", RGBDFrame(seq=0, depth=depth, color=color, fx=50.0, fy=50.0))
+node.process("poses", Pose(seq=0, gt_pose=np.eye(4)))
+node.process("status", Status(seq=0, node="tracker", values={"rate_hz": 3.0}))
+node.close()
+print("PANDAS", "pandas" in sys.modules)
+import pyarrow as pa
+print("LATER", pa.table({"a": [1, 2]}).to_pandas().shape)
+"""
+
+
+def test_logging_imports_no_pandas_and_pandas_still_works_after(tmp_path: Path) -> None:
+    """pyarrow imported pandas (43 MB) for Rerun's conversions; the viewer keeps it out."""
+    out = subprocess.run(
+        [sys.executable, "-c", KEEPS_PANDAS_OUT, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "PANDAS False" in out.stdout and "LATER (2, 1)" in out.stdout, out.stdout
+    assert rows_per_entity(tmp_path / "viewer.rrd")["/world/camera/image/color"] == 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.abc
 import os
 import shutil
 import socket
@@ -117,6 +118,7 @@ class RerunViewer(Sink):
     required_inputs = ()
 
     def setup(self) -> None:
+        without_pandas_in_pyarrow()
         import rerun as rr
 
         self.rr = rr
@@ -222,9 +224,18 @@ class RerunViewer(Sink):
             self.rec.log(f"{RAW}/color", self._color(f.raw_color))
 
     def _color(self, rgb: np.ndarray) -> Any:
-        image = self.rr.Image(rgb)
+        """The colour image, JPEG-encoded by OpenCV when asked: Rerun's own `compress` goes
+        through PIL and an Arrow-to-numpy conversion that imports pandas (43 MB)."""
         q = self.params.jpeg_quality
-        return image.compress(jpeg_quality=q) if q else image
+        if not q:
+            return self.rr.Image(rgb)
+        import cv2
+
+        bgr = np.ascontiguousarray(rgb[..., ::-1])
+        ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, q])
+        if not ok:  # pragma: no cover - OpenCV encodes any HxWx3 uint8 image
+            return self.rr.Image(rgb)
+        return self.rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg")
 
     def _pose(self, m: Pose) -> None:
         rr = self.rr
@@ -348,6 +359,35 @@ def status_table(statuses: dict[str, dict[str, Any]]) -> str:
     for s in statuses.values():
         rows.append("| " + " | ".join(md(cell(s, k, f)) for _, k, f in COLUMNS) + " |")
     return "\n".join(rows)
+
+
+class _NoPandas(importlib.abc.MetaPathFinder):
+    """An import hook that refuses pandas, while pyarrow asks whether it is there."""
+
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas":
+            raise ImportError("pandas is not needed to log to Rerun")
+
+
+def without_pandas_in_pyarrow() -> None:
+    """Keep pyarrow from importing pandas by itself (43 MB of RSS in the main job, measured).
+
+    pyarrow's `pa.array` asks whether a numpy array is a pandas categorical and imports pandas
+    to answer when it is installed (here for evo, a test dependency); Rerun converts every
+    logged batch with it. pyarrow asks once per process and remembers the answer, so it is
+    asked here while pandas cannot be imported. Nothing else changes: pandas still imports
+    normally afterwards, and pyarrow's own pandas conversions (`to_pandas`) still work.
+    """
+    if "pandas" in sys.modules:
+        return  # already paid for
+    import pyarrow as pa
+
+    hook = _NoPandas()
+    sys.meta_path.insert(0, hook)
+    try:
+        pa.array(np.zeros(1))
+    finally:
+        sys.meta_path.remove(hook)
 
 
 def blueprint() -> Any:
