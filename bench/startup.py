@@ -7,7 +7,8 @@ with `git archive` and put first on PYTHONPATH, so both run in this venv on the 
 in one run: ratios are before / after. `check` also prints its largest import
 (`python -X importtime`). The DIFODO figure is the second run of a 3-frame graph (numba's
 disk cache warm, in each tree), start to exit. The main job runs in one process (no `process:`
-groups), so its peak RSS is that process's. `--before-path DIR` puts DIR after the before
+groups), so its peak RSS is that process's; it runs over 20 and over 90 deg, to show whether
+the peak grows with the run. `--before-path DIR` puts DIR after the before
 tree on its PYTHONPATH: a library as it was then, e.g. the CUDA build of Open3D unpacked from
 its wheel (`pip download open3d==0.20.0 --no-deps`, then unzip) against today's open3d-cpu.
 
@@ -27,7 +28,7 @@ from pathlib import Path
 
 from bench.figures import REPO, figure
 
-BEFORE = "fef2267^"  # main just before "Lazy heavy imports, part 1"
+BEFORE = "57b989f"  # main before the second memory round (key frames, TSDF room, pandas)
 CLI = [sys.executable, "-m", "rvdslam.runtime.cli"]
 # a small parent: runs argv, prints wall [s], CPU [s] and peak RSS [MB] of it as JSON
 PARENT = """
@@ -78,12 +79,18 @@ def largest_import(env: dict[str, str]) -> tuple[str, float]:
     return best
 
 
-def main_job_rss(env: dict[str, str], out: Path) -> float:
-    """Peak RSS [MB] of `run default` over 20 deg, after a 2-deg run that fills numba's disk
-    cache for this tree (a first run compiles: 798 MB against 651 for the second, measured)."""
+ARCS_DEG = (20, 90)  # the main job's peak RSS over these arcs
+
+
+def main_job_rss(env: dict[str, str], out: Path) -> dict[int, float]:
+    """Peak RSS [MB] of `run default` per arc of ARCS_DEG, after a 2-deg run that fills numba's
+    disk cache for this tree (a first run compiles: 798 MB against 651 for the second, measured)."""
     job = [*CLI, "run", "default", "--out", str(out)]
     measure([*job, "--set", "camera.duration_deg=2"], env)
-    return measure([*job, "--set", "camera.duration_deg=20"], env)["rss_mb"]
+    return {
+        deg: measure([*job, "--set", f"camera.duration_deg={deg}"], env)["rss_mb"]
+        for deg in ARCS_DEG
+    }
 
 
 def trees(before: str, tmp: Path, extra: list[str]) -> dict[str, dict[str, str]]:
@@ -109,8 +116,12 @@ def main() -> int:
         help="a folder after the before tree on its PYTHONPATH (repeatable)",
     )
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure, median (default 3)")
-    ap.add_argument("--no-rss", action="store_true", help="skip the main job's peak RSS (~30 s)")
+    ap.add_argument(
+        "--no-rss", action="store_true", help="skip the main job's peak RSS (~3 min per tree)"
+    )
     args = ap.parse_args()
+    # others' load inflates wall time first: CPU time and the before/after ratios hold better
+    figure("load average (1 min), at the start", os.getloadavg()[0], "")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         envs = trees(args.before, tmp, args.before_path)
@@ -145,15 +156,17 @@ def main() -> int:
             figure(f"check, largest import ({tree}): {module}", seconds, "s")
         if not args.no_rss:
             rss = {t: main_job_rss(env, tmp / t) for t, env in envs.items()}
-            figure("main job (20 deg) peak RSS, before", rss["before"], "MB")
-            figure(
-                "main job (20 deg) peak RSS",
-                rss["after"],
-                "MB",
-                rss["before"] / rss["after"],
-                "before",
-                "<= 600 MB",
-            )
+            for deg in ARCS_DEG:
+                figure(f"main job ({deg} deg) peak RSS, before", rss["before"][deg], "MB")
+                figure(
+                    f"main job ({deg} deg) peak RSS",
+                    rss["after"][deg],
+                    "MB",
+                    rss["before"][deg] / rss["after"][deg],
+                    "before",
+                    "<= 600 MB",
+                )
+    figure("load average (1 min), at the end", os.getloadavg()[0], "")
     return 0
 
 
