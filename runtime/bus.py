@@ -26,9 +26,13 @@ import numpy as np
 import zenoh
 
 from rvdslam.runtime.backlog import Backlog
-from rvdslam.runtime.codec import NONE, Compression, encode, encode_control
+from rvdslam.runtime.codec import NONE, Compression, encode_control, layout
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.screen import EOS, Screen
+from rvdslam.runtime.shm import SlotReader, SlotWriter
+from rvdslam.runtime.shm import available as shm_available
+
+_SHM_SESSIONS: set[str] = set()  # Zenoh ids of the sessions opened with shared memory
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
@@ -43,8 +47,13 @@ def open_session(
     connect: Sequence[str] = (),
     shm: bool = True,
     security: Mapping[str, Any] | None = None,
+    slots: bool | None = None,
 ) -> zenoh.Session:
     """A peer session with multicast scouting off: endpoints are always explicit.
+
+    `shm`: large messages to other processes of this host travel in shared memory - ours
+    (`runtime.shm`: arrays written once, read in place; `slots` False leaves it out, a bench's
+    comparison) and Zenoh's (for what goes as bytes).
 
     `security` holds further Zenoh config entries (path -> value), e.g. TLS files and
     `access_control` from `runtime.security`.
@@ -57,7 +66,15 @@ def open_session(
     conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
     for path, value in (security or {}).items():
         conf.insert_json5(path, json.dumps(value))
-    return zenoh.open(conf)
+    session = zenoh.open(conf)
+    if shm and (slots is None or slots) and shm_available():
+        _SHM_SESSIONS.add(str(session.zid()))
+    return session
+
+
+def uses_shm(session: zenoh.Session) -> bool:
+    """Whether links of this session to other processes of the host use shared memory."""
+    return str(session.zid()) in _SHM_SESSIONS
 
 
 @dataclass
@@ -107,14 +124,12 @@ class Outlet:
     (a radio link) Zenoh drops samples rather than blocking the producer, and they go at a
     lower priority than lossless outputs (poses, status), which overtake them.
 
-    Measured and left as they are (1 MB frames between two processes, loaded 2-core machine):
-    payloads go as bytes, which Zenoh moves through its shared memory as the link takes them.
-    Putting them into a `zenoh.shm.ShmProvider` buffer ourselves lost frames: only
-    descriptors then travel, nothing holds a fast producer back, and behind a consumer 20 ms
-    a frame slower 50-499 of 500 vanished (1 GiB pool), 0-6 in seven runs (32 MiB, bytes when
-    full), against 0 as bytes. `express` publishers gained nothing at 30 Hz (p50 1.78-3.28
-    ms against 1.73-1.80 batched, p99 worse in each of three rounds) and held a radio link's
-    camera at 20 Hz instead of 30 (tests/test_link_radio.py): samples are batched as ever.
+    Large messages to consumers in other processes of this host are written once into a
+    ring of shared memory and only a descriptor travels (`runtime.shm`); the ring's slots
+    are reused only once those consumers release them, so lossless and realtime mean the same
+    as over bytes. `express` publishers gained nothing at 30 Hz (p50 1.78-3.28 ms against
+    1.73-1.80 batched for 1 MB bytes payloads, p99 worse in each of three rounds) and held a
+    radio link's camera at 20 Hz instead of 30 (tests/test_link_radio.py).
     """
 
     def __init__(
@@ -135,12 +150,22 @@ class Outlet:
             priority=zenoh.Priority.DATA_LOW if realtime else zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,  # local consumers are served directly
         )
+        self.realtime = realtime
+        self._id = self._pub.id
+        # asking Zenoh costs 0.1 ms a message (measured at 30 Hz): it tells us instead
+        self._matching = False
+        self._listener = self._pub.declare_matching_listener(self._on_matching)
+        self._matching = bool(self._pub.matching_status.matching)
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down
+        self.slots = SlotWriter(session, key) if uses_shm(session) else None
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self._matching = bool(status.matching)
 
     def _put(self, payload: bytes) -> None:
         # names this publisher as the source: consumers take data from their producer only
-        self._pub.put(payload, source_info=zenoh.SourceInfo(self._pub.id, self.sent))
+        self._pub.put(payload, source_info=zenoh.SourceInfo(self._id, self.sent))
 
     def send(self, msg: Message, capture_wall: float | None) -> None:
         meta = {"lseq": self.sent, "cap": capture_wall, "sent": time.time()}
@@ -149,13 +174,19 @@ class Outlet:
             inlet.deliver(msg, meta)
         if self.backlog is not None:
             self.backlog.send(msg, meta)
-        elif self._pub.matching_status.matching:  # encode only when someone remote listens
+        elif self._matching:  # encode only when someone remote listens
             self.publish(msg, meta)
         self.sent += 1
 
     def publish(self, msg: Message, meta: dict[str, Any]) -> None:
-        """Put one message on the wire for the consumers in other processes."""
-        self._put(encode(msg, meta, self.compression))
+        """Put one message on the wire for the consumers in other processes: its arrays in
+        shared memory for those of this host that announced themselves, else inline."""
+        lay = layout(msg, meta, self.compression)
+        payload = None
+        if self.slots is not None:
+            local = frozenset(i.reader.name for i in LOCAL.inlets(self.key) if i.reader)
+            payload = self.slots.payload(lay, wait=not self.realtime, skip=local)
+        self._put(payload if payload is not None else lay.joined())
 
     def send_eos(self) -> None:
         if self.backlog is not None:  # what waited for the link goes before the end of stream
@@ -169,12 +200,17 @@ class Outlet:
             congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,
-            source_info=zenoh.SourceInfo(self._pub.id, self.sent),
+            source_info=zenoh.SourceInfo(self._id, self.sent),
         )
 
     def matched(self) -> bool:
         """Whether a consumer in another process is subscribed."""
-        return bool(self._pub.matching_status.matching)
+        return self._matching
+
+    def close(self) -> None:
+        """Give the shared-memory ring back (it also goes when the process ends)."""
+        if self.slots is not None:
+            self.slots.close()
 
 
 @dataclass
@@ -213,12 +249,16 @@ class Inlet:
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
         self._sub = None
+        self.reader: SlotReader | None = None
         if session is not None:  # None: fed by its owner through `deliver` only
             self._sub = session.declare_subscriber(
                 key,
                 zenoh.handlers.Callback(self._on_sample, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE,
             )
+            if uses_shm(session):  # announced after subscribing: it then sees every descriptor
+                self.reader = SlotReader(session, key)
+                self.screen.body_of = self.reader.body
             LOCAL.add(self)
 
     # --- producers' threads (Zenoh's receiving thread for remote ones) -----------------
@@ -289,6 +329,8 @@ class Inlet:
         if self._sub is not None:
             with contextlib.suppress(zenoh.ZError):
                 self._sub.undeclare()
+        if self.reader is not None:
+            self.reader.close()
 
 
 @dataclass

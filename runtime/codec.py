@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -97,11 +98,25 @@ def _decompress(raw: memoryview, encoding: str) -> np.ndarray:
     return img[..., ::-1].copy() if img.ndim == 3 else img
 
 
-def encode(
+@dataclass
+class Layout:
+    """A message laid out for the wire: its header and the array buffers that follow it
+    (each padded to `_ALIGN`), `size` bytes in all."""
+
+    header: dict[str, Any]
+    buffers: list[bytes | memoryview]
+    size: int
+
+    def joined(self) -> bytes:
+        """The whole payload: framed header, then the buffers."""
+        return b"".join([frame_header(self.header), *self.buffers])
+
+
+def layout(
     msg: Message, meta: dict[str, Any] | None = None, compression: Compression | str = NONE
-) -> bytes:
-    """Serialise a message (plus runtime metadata such as capture time) to bytes;
-    `compression` is a `Compression` or just a codec name."""
+) -> Layout:
+    """The header and array buffers of a message, without joining them (`encode` joins them;
+    shared memory writes them into a slot instead, `runtime.shm`)."""
     c = Compression(compression) if isinstance(compression, str) else compression
     fields: dict[str, Any] = {}
     arrays: dict[str, list[Any]] = {}
@@ -127,13 +142,23 @@ def encode(
             offset += len(raw) + pad
         else:
             fields[f.name] = value
-    header = json.dumps(
-        {"type": type(msg).__name__, "fields": fields, "arrays": arrays, "meta": meta or {}},
-        separators=(",", ":"),
-    ).encode()
-    head = _PREFIX.pack(MAGIC, WIRE_VERSION, len(header)) + header
-    head += b"\0" * _pad(len(head))
-    return b"".join([head, *buffers])
+    header = {"type": type(msg).__name__, "fields": fields, "arrays": arrays, "meta": meta or {}}
+    return Layout(header, buffers, offset)
+
+
+def frame_header(header: dict[str, Any]) -> bytes:
+    """The prefix and JSON header, padded so that the buffers after it are aligned."""
+    raw = json.dumps(header, separators=(",", ":")).encode()
+    head = _PREFIX.pack(MAGIC, WIRE_VERSION, len(raw)) + raw
+    return head + b"\0" * _pad(len(head))
+
+
+def encode(
+    msg: Message, meta: dict[str, Any] | None = None, compression: Compression | str = NONE
+) -> bytes:
+    """Serialise a message (plus runtime metadata such as capture time) to bytes;
+    `compression` is a `Compression` or just a codec name."""
+    return layout(msg, meta, compression).joined()
 
 
 def encode_control(kind: str, meta: dict[str, Any] | None = None) -> bytes:
@@ -142,8 +167,9 @@ def encode_control(kind: str, meta: dict[str, Any] | None = None) -> bytes:
     return _PREFIX.pack(MAGIC, WIRE_VERSION, len(header)) + header
 
 
-def decode(payload: bytes | bytearray | memoryview) -> tuple[Message | None, dict[str, Any]]:
-    """Parse a payload; returns (message, header). Control markers give (None, header)."""
+def parse(payload: bytes | bytearray | memoryview) -> tuple[dict[str, Any], memoryview]:
+    """The header of a payload and the bytes after it (where its arrays are, unless the
+    header says they are in shared memory: `runtime.shm`)."""
     view = memoryview(payload)
     if len(view) < _PREFIX.size:
         raise CodecError(f"payload of {len(view)} bytes is too short for a message")
@@ -156,25 +182,84 @@ def decode(payload: bytes | bytearray | memoryview) -> tuple[Message | None, dic
             "run the same rvdslam version on every machine"
         )
     start = _PREFIX.size
-    header = json.loads(bytes(view[start : start + hlen]))
-    if header.get("type") is None:
-        return None, header
-    cls = Message.registry.get(header["type"])
+    if start + hlen > len(view):
+        raise CodecError(f"header of {hlen} bytes runs past the payload's {len(view)}")
+    try:
+        header = json.loads(bytes(view[start : start + hlen]))
+    except ValueError as exc:
+        raise CodecError(f"header is not JSON: {exc}") from exc
+    if not isinstance(header, dict):
+        raise CodecError("header is not a JSON object")
+    base = start + hlen
+    return header, view[min(len(view), base + _pad(base)) :]
+
+
+def message_class(header: dict[str, Any]) -> type[Message]:
+    """The message type a header names."""
+    name = header.get("type")
+    cls = Message.registry.get(name) if isinstance(name, str) else None
     if cls is None:  # a type of a catalog nobody has imported yet in this process
         from rvdslam.runtime.registry import catalog
 
         catalog()
-        cls = Message.registry.get(header["type"])
+        cls = Message.registry.get(name) if isinstance(name, str) else None
     if cls is None:
-        raise CodecError(f"unknown message type {header['type']!r}")
-    base = start + hlen
-    base += _pad(base)
-    values = dict(header["fields"])
-    for name, (dtype, shape, off, nbytes, encoding) in header["arrays"].items():
-        raw = view[base + off : base + off + nbytes]
+        raise CodecError(f"unknown message type {name!r}")
+    return cls
+
+
+def build(header: dict[str, Any], body: memoryview | np.ndarray) -> Message:
+    """The message of a header whose arrays are in `body` (raw ones as views, no copy);
+    an array that would reach outside `body` is refused."""
+    cls = message_class(header)
+    try:
+        values = dict(header["fields"])
+        arrays = header["arrays"].items()
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise CodecError(f"header lacks fields or arrays: {exc}") from exc
+    for name, spec in arrays:
+        dtype, shape, off, nbytes, encoding = _array_spec(name, spec, len(body))
+        raw = body[off : off + nbytes]
         if encoding == "raw":
-            arr = np.frombuffer(raw, dtype=np.dtype(dtype)) if nbytes else np.empty(0, dtype)
+            arr = np.frombuffer(raw, dtype=dtype) if nbytes else np.empty(0, dtype)
             values[name] = arr.reshape(shape)
         else:
             values[name] = _decompress(raw, encoding).reshape(shape)
-    return cls(**values), header
+    try:
+        return cls(**values)
+    except TypeError as exc:
+        raise CodecError(f"fields do not make a {cls.__name__}: {exc}") from exc
+
+
+def _array_spec(name: str, spec: Any, room: int) -> tuple[np.dtype, list[int], int, int, str]:
+    """One array's (dtype, shape, offset, bytes, encoding), checked against `room` bytes."""
+    try:
+        dtype_str, shape, off, nbytes, encoding = spec
+        dtype = np.dtype(dtype_str)
+        shape = [int(n) for n in shape]
+    except (TypeError, ValueError) as exc:
+        raise CodecError(f"array {name!r}: bad description {spec!r}") from exc
+    if dtype.hasobject or not all(isinstance(v, int) for v in (off, nbytes)):
+        raise CodecError(f"array {name!r}: bad description {spec!r}")
+    if off < 0 or nbytes < 0 or off + nbytes > room:
+        raise CodecError(
+            f"array {name!r} at {off}+{nbytes} bytes points outside its {room} bytes of data"
+        )
+    if encoding == "raw" and (
+        min(shape, default=0) < 0 or math.prod(shape) * dtype.itemsize != nbytes
+    ):
+        raise CodecError(f"array {name!r}: shape {shape} of {dtype} is not {nbytes} bytes")
+    return dtype, shape, off, nbytes, str(encoding)
+
+
+def decode(payload: bytes | bytearray | memoryview) -> tuple[Message | None, dict[str, Any]]:
+    """Parse a payload; returns (message, header). Control markers give (None, header).
+    Arrays in another process's shared memory are copied out (`runtime.shm.copy_body`)."""
+    header, body = parse(payload)
+    if header.get("type") is None:
+        return None, header
+    if "shm" in header:
+        from rvdslam.runtime.shm import copy_body
+
+        return build(header, copy_body(header["shm"])), header
+    return build(header, body), header

@@ -359,6 +359,11 @@ class NodeRunner:
                 "capacity": inlet.capacity,
                 "mode": inlet.mode,
                 "rejected": dict(inlet.screen.rejected),
+                **(
+                    {"shm_in_place": inlet.reader.in_place, "shm_copied": inlet.reader.copied}
+                    if inlet.reader is not None
+                    else {}
+                ),
             }
             for port, inlet in self.inlets.inlets.items()
         }

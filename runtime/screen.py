@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import zenoh
 
-from rvdslam.runtime.codec import decode
+from rvdslam.runtime.codec import build, message_class, parse
 from rvdslam.runtime.messages import Message
+from rvdslam.runtime.shm import copy_body
 
 log = logging.getLogger("rvdslam")
 
@@ -49,6 +52,8 @@ class Screen:
         self._lock = threading.RLock()
         self._last_seq = -1
         self._logged: set[str] = set()
+        # where an input with shared memory finds a descriptor's arrays (`runtime.shm`)
+        self.body_of: Callable[[Any], np.ndarray] | None = None
 
     def expect(self, producer: str | None) -> None:
         """Name the link's producer: a Zenoh id, ANY, or None (it is in this process)."""
@@ -56,34 +61,58 @@ class Screen:
         self._known.set()
 
     def check(self, sample: zenoh.Sample) -> tuple[Message | None, dict[str, Any]] | None:
-        """(message, header) of a sample to take (message None: end of stream), or None."""
+        """(message, header) of a sample to take (message None: end of stream), or None.
+
+        Everything is checked on the header before the message is built, so a sample that is
+        refused never maps or copies the arrays it names (shared memory: `runtime.shm`)."""
         try:
-            msg, header = decode(sample.payload.to_bytes())
+            header, body = parse(sample.payload.to_bytes())
+            cls = None if header.get("type") is None else message_class(header)
         except Exception as exc:  # whatever a payload does, it must not reach Zenoh's thread
             self._reject("undecodable", str(exc))
             return None
-        if msg is None and header.get("control") != EOS:
+        if cls is None and header.get("control") != EOS:
             self._reject("undecodable", f"unknown control {header.get('control')!r}")
             return None
-        if msg is not None and self.accepts is not None and not isinstance(msg, self.accepts):
-            self._reject("type", f"a {type(msg).__name__}, not a {self.accepts.__name__}")
+        if cls is not None and self.accepts is not None and not issubclass(cls, self.accepts):
+            self._reject("type", f"a {cls.__name__}, not a {self.accepts.__name__}")
             return None
         self._known.wait(PRODUCER_WAIT_S)
         source = source_of(sample)
         if self.producer != ANY and (self.producer is None or source != self.producer):
             self._reject("foreign", f"from session {source or '(unnamed)'}")
             return None
-        if msg is None:
-            return msg, header
-        seq = header.get("meta", {}).get("lseq")
+        if cls is None:
+            return None, header
+        if not self._in_sequence(header):
+            return None
+        try:
+            return build(header, self._body(header, body)), header
+        except Exception as exc:
+            self._reject("undecodable", str(exc))
+            return None
+
+    def _in_sequence(self, header: dict[str, Any]) -> bool:
+        """Whether a message's link sequence number is past the last one taken (then it is
+        the last one taken); a replay after an outage is dropped without a count."""
+        meta = header.get("meta")
+        seq = meta.get("lseq") if isinstance(meta, dict) else None
         with self._lock:
             if isinstance(seq, int) and seq <= self._last_seq and _replayed(header):
-                return None  # sent again after an outage (runtime.backlog): already taken
+                return False  # sent again after an outage (runtime.backlog): already taken
             if not isinstance(seq, int) or seq <= self._last_seq:
                 self._reject("sequence", f"number {seq!r} after {self._last_seq}")
-                return None
+                return False
             self._last_seq = seq
-        return msg, header
+        return True
+
+    def _body(self, header: dict[str, Any], body: memoryview) -> memoryview | np.ndarray:
+        """Where the arrays are: after the header, or in a producer's shared memory."""
+        if "shm" not in header:
+            return body
+        if self.body_of is not None:
+            return self.body_of(header["shm"])
+        return copy_body(header["shm"])
 
     def _reject(self, kind: str, detail: str) -> None:
         with self._lock:
