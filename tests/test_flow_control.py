@@ -1,4 +1,5 @@
-"""Lossless and realtime flow control with real Zenoh sessions, in one and in two processes."""
+"""Lossless and realtime flow control with real Zenoh sessions, in one and in two processes
+(there the frames travel in shared memory: `runtime.shm`)."""
 
 from __future__ import annotations
 
@@ -38,6 +39,8 @@ def test_lossless_delivers_everything_in_order_with_bounded_memory(
     link = s["nodes"]["sink"]["links"]["frames"]
     assert link["received"] == FRAMES and link["dropped"] == 0 and link["emitted"] == FRAMES
     assert s["nodes"]["cam"]["out"] == FRAMES
+    if split:  # the frames travelled in shared memory, most of them read in place
+        assert link["shm_in_place"] > FRAMES // 2, link
     # ~2 GB streamed: the producer's memory must not follow (queues are bounded)
     producer = s["processes"]["main"]
     growth = producer["rss_peak_mb"] - producer["rss_start_mb"]
@@ -62,3 +65,5 @@ def test_realtime_counts_every_drop_and_keeps_newest(tmp_path: Path, split: bool
     assert all(b > a for a, b in zip(seen, seen[1:], strict=False))  # never an older frame
     assert seen[-1] == FRAMES - 1  # the newest frame at the end is the one worked on
     assert s["nodes"]["sink"]["drops"] == link["dropped"]
+    if split:
+        assert link["shm_in_place"] + link["shm_copied"] >= link["received"] // 2, link

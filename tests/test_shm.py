@@ -1,0 +1,194 @@
+"""Shared memory between processes of one host (`runtime.shm`), with real Zenoh sessions and
+real segments in /dev/shm: slots are never reused under a reader, hostile descriptors are
+refused, and no segment outlives its process (normal end, a failed node, SIGTERM)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rvdslam.nodes.lib.messages import RGBDFrame
+from rvdslam.runtime import keys, shm
+from rvdslam.runtime.bus import LOCAL, Inlet, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.codec import frame_header, layout
+from rvdslam.runtime.screen import ANY
+from tests.conftest import read_summary, rvdslam, spawn, write_graph
+
+pytestmark = pytest.mark.skipif(not shm.available(), reason="no /dev/shm on this host")
+H, W = 424, 512  # a 1 MB RGB-D frame: well above shm.MIN_BYTES
+
+
+def _frame(i: int) -> RGBDFrame:
+    return RGBDFrame(
+        seq=i, depth=np.full((H, W), i, np.uint16), color=np.full((H, W, 3), i % 251, np.uint8)
+    )
+
+
+class _Link:
+    """A producer session and a consumer session in this process, linked over Zenoh only."""
+
+    def __init__(self, queue: int = 4, mode: str = "lossless") -> None:
+        ep = free_tcp_endpoint()
+        self.consumer, self.producer = open_session([ep], []), open_session([], [ep])
+        self.key = keys.data("shm-unit", "cam", "frames")
+        self.wake = threading.Condition()
+        self.inlet = Inlet(self.consumer, self.key, mode, queue, self.wake)
+        LOCAL.remove(self.inlet)  # stands for another process: Zenoh delivers, not the router
+        self.inlet.screen.expect(ANY)
+        self.out = Outlet(self.producer, self.key)
+        _wait(lambda: self.out.matched() and self.out.slots and self.out.slots._readers)
+
+    def take(self) -> RGBDFrame | None:
+        """The next message (None at the end of stream)."""
+        with self.wake:
+            while True:
+                item = self.inlet.pop()
+                if item is not None:
+                    return item.msg
+                if self.inlet.eos:
+                    return None
+                self.wake.wait(0.5)
+
+    def close(self) -> None:
+        self.inlet.close()
+        self.out.close()
+        self.consumer.close()
+        self.producer.close()
+
+
+def _wait(predicate, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)
+
+
+def test_a_reader_that_keeps_every_frame_never_sees_one_overwritten() -> None:
+    link = _Link()
+    n = 3 * shm.MIN_SLOTS * 2  # several times round the ring
+    try:
+        sender = threading.Thread(
+            target=lambda: [link.out.send(_frame(i), time.time()) for i in range(n)]
+            + [link.out.send_eos()]
+        )
+        sender.start()
+        kept = []
+        while (msg := link.take()) is not None:
+            assert not msg.depth.flags.writeable  # read-only, as everything from the bus
+            kept.append(msg)  # a node holding frames: their slots must not be reused
+        sender.join()
+        assert [m.seq for m in kept] == list(range(n))
+        assert all((m.depth == m.seq).all() and (m.color == m.seq % 251).all() for m in kept)
+        reader = link.inlet.reader
+        assert reader is not None and reader.in_place >= 1
+        assert reader.copied >= n - reader.in_place  # past half the ring it takes copies
+        assert link.out.slots.stats["in_slots"] == n
+    finally:
+        link.close()
+
+
+def test_a_slow_lossless_reader_holds_the_producer_back() -> None:
+    link = _Link(queue=2)
+    n = 4 * shm.MIN_SLOTS
+    try:
+        sender = threading.Thread(
+            target=lambda: [link.out.send(_frame(i), time.time()) for i in range(n)]
+            + [link.out.send_eos()]
+        )
+        sender.start()
+        seen = []
+        while (msg := link.take()) is not None:
+            assert (msg.depth == msg.seq).all()  # still what was written: not reused under us
+            seen.append(msg.seq)
+            del msg
+            time.sleep(0.01)
+        sender.join()
+        assert seen == list(range(n))
+        stats = link.out.slots.stats
+        assert stats["waited_s"] > 0 and stats["in_slots"] == n and stats["no_slot"] == 0
+    finally:
+        link.close()
+
+
+def _forged(link: _Link, desc: list, lseq: int) -> bytes:
+    lay = layout(_frame(0), {"lseq": lseq})
+    return frame_header({**lay.header, "shm": desc})
+
+
+def test_hostile_descriptors_are_refused_and_the_link_goes_on() -> None:
+    link = _Link()
+    try:
+        link.out.send(_frame(0), time.time())
+        assert link.take().seq == 0
+        ring = link.out.slots._ring
+        assert ring is not None
+        forgeries = [
+            [shm.HOST, ring.name, ring.slots, 1, []],  # a slot past the segment's end
+            [shm.HOST, ring.name, -1, 1, []],
+            [shm.HOST, "../../etc/passwd", 0, 1, []],  # not a segment of ours
+            [shm.HOST, "rvdslam-1-999999", 0, 1, []],  # ours by name, but no such segment
+            ["elsewhere", ring.name, 0, 1, []],  # another host's
+            [shm.HOST, ring.name, 0, 10**9, []],  # a stamp the slot does not hold
+            "not a descriptor",
+        ]
+        for i, desc in enumerate(forgeries):
+            link.out._put(_forged(link, desc, lseq=100 + i))
+        # arrays that would reach past the slot: the stamp is right, the offsets are not
+        lay = layout(_frame(0), {"lseq": 200})
+        lay.header["arrays"]["depth"][2] = ring.slot_size - 8
+        link.out._put(frame_header({**lay.header, "shm": [shm.HOST, ring.name, 0, 1, []]}))
+        _wait(lambda: link.inlet.screen.total == len(forgeries) + 1)
+        assert link.inlet.screen.rejected == {"undecodable": len(forgeries) + 1}
+        link.out.sent = 300
+        link.out.send(_frame(7), time.time())
+        link.out.send_eos()
+        assert link.take().seq == 7 and link.take() is None
+    finally:
+        link.close()
+
+
+# --- no segment outlives its process ----------------------------------------------------
+def _graph(count: int, rate_hz: float, fail_at: int = -1) -> str:
+    return f"""\
+name: shm-ends
+nodes:
+  cam: {{type: "tests.nodes:FrameSource", params: {{count: {count}, rate_hz: {rate_hz}}}}}
+  sink: {{type: "tests.nodes:SlowSink", inputs: {{frames: cam/frames}},
+          params: {{fail_at: {fail_at}}}, process: consumer}}
+"""
+
+
+def _leaked(since: float) -> list[str]:
+    """Segments made since `since` whose process is gone."""
+    out = []
+    for entry in os.scandir(shm.SHM_DIR):
+        m = shm._NAME.match(entry.name)
+        if m and entry.stat().st_ctime >= since and not shm._alive(int(m.group(1))):
+            out.append(entry.name)
+    return out
+
+
+@pytest.mark.parametrize("end", ["normal", "failed node", "sigterm"])
+def test_no_segment_outlives_a_run(tmp_path: Path, end: str) -> None:
+    t0 = time.time() - 1
+    out = tmp_path / "run"
+    if end == "sigterm":
+        g = write_graph(tmp_path, _graph(100000, 30.0))
+        proc = spawn("run", str(g), "--out", str(out), "--quiet")
+        partial = out / "seen.json.partial"
+        _wait(lambda: partial.exists() and partial.stat().st_size > 0, timeout=120)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=120)
+    else:
+        g = write_graph(tmp_path, _graph(60, 30.0, fail_at=30 if end == "failed node" else -1))
+        res = rvdslam("run", str(g), "--out", str(out), "--quiet")
+        assert res.returncode == (1 if end == "failed node" else 0), res.stderr
+    link = read_summary(out)["nodes"]["sink"]["links"]["frames"]
+    assert link["shm_in_place"] > 0  # the frames did travel in shared memory
+    assert _leaked(t0) == []
