@@ -74,8 +74,9 @@ def test_a_reader_that_keeps_every_frame_never_sees_one_overwritten() -> None:
     n = 3 * shm.MIN_SLOTS * 2  # several times round the ring
     try:
         sender = threading.Thread(
-            target=lambda: [link.out.send(_frame(i), time.time()) for i in range(n)]
-            + [link.out.send_eos()]
+            target=lambda: (
+                [link.out.send(_frame(i), time.time()) for i in range(n)] + [link.out.send_eos()]
+            )
         )
         sender.start()
         kept = []
@@ -98,8 +99,9 @@ def test_a_slow_lossless_reader_holds_the_producer_back() -> None:
     n = 4 * shm.MIN_SLOTS
     try:
         sender = threading.Thread(
-            target=lambda: [link.out.send(_frame(i), time.time()) for i in range(n)]
-            + [link.out.send_eos()]
+            target=lambda: (
+                [link.out.send(_frame(i), time.time()) for i in range(n)] + [link.out.send_eos()]
+            )
         )
         sender.start()
         seen = []
