@@ -217,6 +217,11 @@ class ModelTracker(Tracker):
         self.loss = _odometry.OdometryLossParams(
             depth_outlier_trunc=p.depth_diff, depth_huber_delta=p.depth_huber_delta
         )
+        # DIFODO's settings against the model, on redkitchen-50 (5 mm voxels, auto 4/3; ATE,
+        # Open3D's dense SLAM 5.45 mm): occlusion slope 0 / 2 / 4 / 8 5.85 / 5.48 / 5.51 /
+        # 5.62 mm, levels 3 / 4 / 5 5.58 / 5.51 / 5.82 mm, velocity filter off 5.48, its eigen
+        # weight 2 5.55; on debris levels 3 / 5 58.6 / 57.9 mm against 58.2 (one revolution
+        # at 10 deg/s). Within 0.4 mm of each other on 50 frames: none is a gain to adopt.
         self.difodo = (
             Difodo(
                 ctf_levels=p.difodo_levels,
@@ -357,6 +362,13 @@ class ModelTracker(Tracker):
         k = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
         # The raycast is at the prediction: the expected correction is zero (the default
         # prior), so DIFODO's velocity filter leans poorly constrained directions towards it.
+        # The base's degeneracy test reads DIFODO's normal matrix, which flags no frame of a
+        # revolution at 10 deg/s on any library target but the first (an identity): the view's
+        # point-to-plane information (the other trackers') flags the stage's side views
+        # too (2.8-3.4e-3 < 3e-3, 267 of 540 frames), and the constant-spin model carried
+        # there made the stage's ATE 103.7 mm against 26.1 (28.4 mm at a 1e-3 threshold;
+        # 26.3 mm, end drift 98.6 mm / 2.5 deg against 13.9 / 0.2, with a 90-frame
+        # baseline spin): the fused model holds the weak roll better than the spin model.
         return self.difodo.motion_between(
             RGBDFrame(depth=view.depth, depth_scale=1.0, **k),
             RGBDFrame(depth=depth, depth_scale=frame.depth_scale, **k),
