@@ -133,7 +133,9 @@ class Executor:
             o.control_listen = [free_tcp_endpoint().replace("tcp/", f"{proto}/", 1)]
         # across machines, no shared memory: on one host (tests, a bench through a proxy) Zenoh
         # would hand large samples over in shared memory and bypass the link entirely
-        self.data = open_session(o.listen, o.connect, shm=o.machine is None, security=o.security)
+        # `shared_memory: false` in the graph: bytes between the processes of one host too
+        shm = o.machine is None and self.graph.shared_memory
+        self.data = open_session(o.listen, o.connect, shm=shm, security=o.security)
         self.ctl = open_session(o.control_listen, o.control_connect, shm=False, security=o.security)
 
     def _graph_dir(self) -> Path | None:

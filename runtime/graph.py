@@ -85,6 +85,7 @@ class Graph:
     file: str = "<graph>"
     notes: list[str] = field(default_factory=list)
     outage_s: float = 0.0  # links' default, and for nodes of another machine with no link
+    shared_memory: bool = True  # between processes of one host (runtime.shm); False: bytes
     plugin_dirs: list[Path] = field(
         default_factory=list
     )  # where `module:Class` types may come from
@@ -118,6 +119,8 @@ class Graph:
         out: dict[str, Any] = {"name": self.name, "mode": self.mode, "nodes": nodes}
         if self.outage_s:
             out["outage_s"] = self.outage_s
+        if not self.shared_memory:
+            out["shared_memory"] = False
         if self.machines:
             out["machines"] = self.machines
         if self.plugin_dirs:  # absolute: a `process:` worker reads this copy from the run folder
@@ -290,6 +293,7 @@ class _Validator:
         machines = {m: e.model_dump(exclude_none=True) for m, e in top.machines.items()}
         graph = Graph(name, mode or top.mode, specs, machines, self.file, self.notes, top.outage_s)
         graph.plugin_dirs = self.plugin_dirs
+        graph.shared_memory = top.shared_memory
         if machine is not None and machine not in graph.machine_names():
             self._unknown_machine(machine, graph.machine_names())
         self.fail_if_any()

@@ -139,6 +139,8 @@ class GraphFile(BaseModel):
     mode: Mode = "lossless"
     queue: Queue | None = None  # None: per mode (lossless 4, realtime 1 = newest only)
     outage_s: Outage = 0.0  # the default of every link's `outage_s`
+    # links between processes of one host carry large messages in shared memory (runtime.shm)
+    shared_memory: bool = True
     machines: dict[str, MachineEntry] = Field(default_factory=dict)
     plugins: list[str] = Field(default_factory=list)
     nodes: dict[Any, Any]  # names are checked with the entries, so a bad one is named
