@@ -2,9 +2,11 @@
 across processes, against dora-rs on the same frames in the same run (`bench/dora_peer.py`),
 and the runtime's overhead against calling the same nodes in a plain loop.
 
-Across processes raw Zenoh runs in the same run as the floor: a bytes put of the same frame,
-its callback copying the payload out (zenoh-python has no buffer view), no codec, no screen
-and no hand-off to a node's thread. CPU time of both processes is reported per frame.
+Across processes rvdslam's frames travel in shared memory (`runtime.shm`); the same runtime
+with it left out (`bytes`: the whole payload through Zenoh, as before) and raw Zenoh run in the
+same run: raw is a bytes put of the same frame, its callback copying the payload out
+(zenoh-python has no buffer view), no codec, no screen and no hand-off to a node's thread.
+CPU time of both processes is reported per frame.
 
     python -m bench.transport [--messages N] [--no-peer]
 """
@@ -38,8 +40,8 @@ import json, resource, sys, time, numpy as np, zenoh
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
-payload = sys.argv[5]  # rvdslam | raw
-s = open_session([], [endpoint])
+payload = sys.argv[5]  # rvdslam | bytes (rvdslam without shared memory slots) | raw
+s = open_session([], [endpoint], slots=payload != "bytes")
 out = Outlet(s, key)
 BLOCK = zenoh.CongestionControl.BLOCK
 pub = s.declare_publisher(key, congestion_control=BLOCK) if payload == "raw" else out
@@ -62,6 +64,8 @@ if payload == "raw":
 else:
     out.send_eos()
 time.sleep(0.5)
+if payload != "raw" and out.slots is not None:
+    print(json.dumps(out.slots.stats), flush=True)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, cpu, flush=True)
 s.close()
 """
@@ -116,7 +120,8 @@ def hop(
     cross_process: bool, n: int, period: float, delay: float = 0.0, payload: str = "rvdslam"
 ) -> dict:
     """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless);
-    across processes `payload` "raw" is bare Zenoh instead of the runtime's outlet/inlet."""
+    across processes `payload` "raw" is bare Zenoh instead of the runtime's outlet/inlet,
+    "bytes" the runtime without its shared-memory slots."""
     key = keys.data("bench", "pub", f"frames{int(cross_process)}{period}{delay}{payload}")
     if cross_process:
         return _hop_remote(key, n, period, delay, payload)
@@ -146,7 +151,7 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
     """The publisher in a process of its own; CPU time of both while streaming."""
     wake = threading.Condition()
     ep = free_tcp_endpoint()
-    session = open_session([ep], [])
+    session = open_session([ep], [], slots=payload != "bytes")
     if payload == "raw":
         sub, done, lat, seqs = raw_receive(session, key)
     else:
@@ -171,7 +176,8 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
     cpu = time.process_time() - cpu
     stop.set()
     watcher.join()
-    producer_mb, producer_cpu = (float(v) for v in pub.communicate()[0].split()[-2:])
+    lines = pub.communicate()[0].splitlines()
+    producer_mb, producer_cpu = (float(v) for v in lines[-1].split())
     session.close()
     return {
         "lat": lat,
@@ -180,6 +186,7 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
         "cpu_s": cpu + producer_cpu,  # both processes while streaming
         "rss_mb": peak.get("rss", float("nan")),
         "producer_rss_mb": producer_mb,
+        "slots": json.loads(lines[-2]) if len(lines) > 1 else {},  # what went in shared memory
     }
 
 
@@ -210,13 +217,17 @@ def compare(n: int, warmup: int = 10) -> None:
     figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
     figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
     figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
-    ours, floor, peer = _paced(n, warmup)
+    ours, old, floor, peer = _paced(n, warmup)
     for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
         a, b = np.percentile(ours["lat"], q), np.percentile(peer["lat"], q)
         figure(f"hop 1,085,440 B at 30 Hz, 2 processes, p{q}", a, "ms", b / a, "dora-rs", goal)
+        figure(f"  rvdslam without shm slots (bytes), p{q}", np.percentile(old["lat"], q), "ms")
         figure(f"  raw Zenoh, same frames and rate, p{q}", np.percentile(floor["lat"], q), "ms")
         figure(f"  dora-rs 1.1 same frames, p{q}", b, "ms")
-    for name, res in (("rvdslam", ours), ("raw Zenoh", floor)):
+    figure(
+        "  rvdslam: 30 Hz frames that went in shm slots", ours["in_slots"], f"of {ours['frames']}"
+    )
+    for name, res in (("rvdslam", ours), ("rvdslam bytes", old), ("raw Zenoh", floor)):
         figure(f"  CPU of both processes per frame, {name}", res["cpu_ms"], "ms")
     ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
     gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
@@ -233,14 +244,15 @@ def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
     change of load hits them all; latencies in ms after each run's warm-up, pooled."""
     from bench import dora_peer
 
-    runs = ("rvdslam", "raw", "dora")
-    pooled: dict[str, dict] = {r: {"lat": [], "cpu": 0.0, "frames": 0} for r in runs}
+    runs = ("rvdslam", "bytes", "raw", "dora")
+    pooled: dict[str, dict] = {r: {"lat": [], "cpu": 0.0, "frames": 0, "in_slots": 0} for r in runs}
     for _ in range(rounds):
         for r in runs:
             res = dora_peer.run(n, 1 / 30) if r == "dora" else hop(True, n, 1 / 30, payload=r)
             pooled[r]["lat"] += [x * 1000 for x in res["lat"][warmup:]]
             pooled[r]["cpu"] += res.get("cpu_s", float("nan"))
             pooled[r]["frames"] += n
+            pooled[r]["in_slots"] += res.get("slots", {}).get("in_slots", 0)
     for r in runs:
         pooled[r]["cpu_ms"] = pooled[r]["cpu"] / pooled[r]["frames"] * 1000
     return [pooled[r] for r in runs]

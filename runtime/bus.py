@@ -3,10 +3,13 @@
 Every output is a Zenoh publication, so any topic can be tapped from another process or
 machine. Consumers in the same process get the message object itself (its arrays frozen
 read-only), which spares the serialisation and two copies per hop; remote consumers get it
-through Zenoh. Flow control is the same either way: a *lossless* inlet has a bounded queue
-and its producer waits while it is full - locally in `deliver`, remotely because publishers
-use `CongestionControl.BLOCK` and the subscriber callback runs in Zenoh's receiving thread
-(`indirect=False`) - so back-pressure reaches across processes. A *realtime* inlet never
+through Zenoh, and those in other processes of this host find its large arrays in shared
+memory (`runtime.shm`: written once, read in place). Flow control is the same either way: a
+*lossless* inlet has a bounded queue and its producer waits while it is full - locally in
+`deliver`, remotely because publishers use `CongestionControl.BLOCK` and the subscriber
+callback runs in Zenoh's receiving thread (`indirect=False`), and for shared memory because
+a slot is reused only once its readers released it - so back-pressure reaches across
+processes. A *realtime* inlet never
 blocks: it keeps the newest message(s) and counts each one it overwrites.
 """
 
