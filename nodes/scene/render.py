@@ -361,9 +361,14 @@ class Renderer:
 
 F32 = np.float32
 IR_FULL_SCALE = 20000.0  # amplitude of a reflectivity-1 surface facing the sensor 1 m away
+# The kernels release the GIL (`nogil`): the scenario renders in the graph's process, and a
+# kernel holding the GIL stalls the tracker's thread. `bench.realtime`-style realtime runs of
+# graphs/default.yaml, 20 deg at 30 Hz, interleaved, two rounds at load 9-20 on the 2 cores:
+# tracker dropped 9.3 / 13.7 % of frames against 24.3 / 25.3 %, pose latency p99 163 / 199 ms
+# against 356 / 434, its time blocked (GIL) 7.6 / 7.0 ms a frame against 9.6 / 14.3.
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _merge(z, idx, normals, tz, tprim, tn):  # pragma: no cover - compiled
     """Where the target's hit is nearer than the background's, take the target's."""
     h, w = tz.shape
@@ -377,7 +382,7 @@ def _merge(z, idx, normals, tz, tprim, tn):  # pragma: no cover - compiled
                 normals[i, j, 2] = tn[i, j, 2]
 
 
-@numba.njit(cache=True, fastmath=FAST)
+@numba.njit(cache=True, nogil=True, fastmath=FAST)
 def _depth_kernel(
     z,
     normals,
