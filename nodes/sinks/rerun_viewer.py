@@ -40,6 +40,11 @@ TRACKING = "plots/tracking"
 # telemetry figures plotted per node, as `plots/<key>/<node>`: (status key, legend suffix)
 NODE_SERIES = {"rate_hz": "", "queue": " queue", "drops": " drops", "latency_ms": ""}
 # the status table's columns: (heading, status key, format)
+# Saving, Rerun's batcher flushes every 2 s instead of 0.2: its memory grows with the number
+# of chunks written (and it takes more when it closes the file). The viewer node alone, fed at
+# 15 Hz as in the main job, 750 frames: +7.3 MB while logging and +2.4 MB at the close against
+# +12.8 and +21.8 with the default, a file of 31.8 MB against 37.1
+SAVE_FLUSH_TICK_S = 2.0
 # Rerun 0.41 keeps analytics off when its config says so (`rerun analytics disable`) or when
 # `CI` is set; the spawned viewer gets the latter in its own environment only.
 VIEWER_ENV = {"CI": "1", "RERUN_APP_ONLY": "true"}
@@ -139,7 +144,10 @@ class RerunViewer(Sink):
         """The recording stream, connected to its sink (file, viewer or server) on first use."""
         if self._rec is None:
             rr = self.rr
-            self._rec = rr.RecordingStream(self.params.application_id)
+            batching = None  # Rerun's default: a chunk per entity about every 0.2 s
+            if self.params.mode == "save":  # nobody watches live: fewer, larger chunks
+                batching = rr.ChunkBatcherConfig(flush_tick=SAVE_FLUSH_TICK_S)
+            self._rec = rr.RecordingStream(self.params.application_id, batcher_config=batching)
             self._connect(blueprint())
             self._rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
             self._rec.log(ORIGIN, rr.TransformAxes3D(self.params.axis_m), static=True)
