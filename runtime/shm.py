@@ -193,7 +193,6 @@ class _Ring:
         self.bytes = np.frombuffer(self.mm, np.uint8)
         self.holders: list[list[_Cells]] = [[] for _ in range(slots)]
         self.written = [-1] * slots
-        self.cursor = 0
         self._finalizer = weakref.finalize(self, _drop_segment, self.name, self.mm)
 
     def free(self, slot: int) -> bool:
@@ -203,11 +202,11 @@ class _Ring:
         return all(self.free(s) for s in range(self.slots))
 
     def take(self) -> int | None:
-        """A free slot, the next after the last one taken if it is free."""
-        for k in range(self.slots):
-            slot = (self.cursor + k) % self.slots
+        """The first free slot: a consumer that keeps up frees slot 0 before the next message,
+        so both ends touch the same memory. Measured at 30 Hz on the loaded machine, copying a
+        frame in took 0.27 ms p50 so, 0.30 round robin: a core is cold after 33 ms either way."""
+        for slot in range(self.slots):
             if self.free(slot):
-                self.cursor = slot + 1
                 return slot
         return None
 
