@@ -3,10 +3,13 @@ same pipeline run losslessly on the same frames.
 
 Per case: frames the camera sent that the tracker never took (dropped on its input or a
 filter's before it), the tracker's capture-to-pose latency (p50, p99; goal p99 under two frame
-periods), the pose graph's accepted loops (when the graph has one), and the ATE of the realtime run against the lossless one (goal: within 10 %). And what
-explains the drops: how long the source waited for the graph to settle its first frame (the
-warm-up, outside the clock), the tracker's time per frame against the frame period, the CPU
-time of the run and the machine's load average (a shared machine's drops are upper bounds).
+periods), the pose graph's accepted loops (when the graph has one), and the ATE of the
+realtime run against the lossless one (goal: within 10 %). And what explains the drops and the
+latency: how long the source waited for the graph to settle its first frame (the warm-up,
+outside the clock), how far it fell behind its clock, the tracker's time per frame against the
+frame period, where the box filter's and the tracker's time per frame went (queued before the
+node took it, on a core, waiting for a core, blocked: the GIL), the CPU time of the run and
+the machine's load average (a shared machine's drops are upper bounds).
 
     python -m bench.realtime [--graph graphs/default.yaml] [--deg 30] [--viewer]
                              [--set tracker.type=model_tracker ...]
