@@ -50,3 +50,19 @@ def constraint(
     c = pts.mean(axis=0)
     lever = float(np.sqrt(np.mean(np.sum((pts - c) ** 2, axis=1))))
     return degeneracy.analyse(info, c, lever, ratio)
+
+
+def constrained_only(info_o3d: np.ndarray, weak: degeneracy.Constraint) -> np.ndarray:
+    """`info_o3d` (Open3D order) without its unconstrained eigen-directions (`weak`, from
+    `constraint`), floored as in `edge_information`: an edge then says nothing where its data
+    says nothing, and the other edges (the tracker's steps) decide there."""
+    info = info_o3d[np.ix_(O3D_ORDER, O3D_ORDER)]
+    A = degeneracy._about(weak.pivot)  # noqa: SLF001 - the same pivot change as `analyse`
+    s = np.array([1.0, 1.0, 1.0, weak.lever_m, weak.lever_m, weak.lever_m])
+    V = weak.vectors[:, weak.constrained]
+    H = (V * weak.values[weak.constrained]) @ V.T  # about the pivot, scaled
+    M = s[:, None] * np.linalg.inv(A)  # a camera-frame delta in those coordinates
+    kept = M.T @ H @ M
+    floor = 1e-6 * max(float(np.linalg.eigvalsh(info)[-1]), 1e-12)
+    kept = kept + floor * np.eye(6)
+    return kept[np.ix_(O3D_ORDER, O3D_ORDER)]

@@ -9,9 +9,10 @@ odometry can be taken out by closing loops. Per tracked frame:
    refined by point-to-plane ICP between the two key frames' clouds (dense key frame to key
    frame alignment drifts far less than chaining hundreds of frame-to-frame steps), with the
    information matrix from the aligned clouds. A few more **local edges** join a new key frame
-   to the ones before the previous. Every other frame is aligned to its key frame by one
-   point-to-plane ICP (`refine_frames`), so it rides on its key frame's pose instead of
-   carrying the tracker's frame-to-frame noise.
+   to the ones before the previous. An ICP edge keeps its answer and its information only in
+   the directions its data constrains (`edge_degenerate_ratio`); the tracker's steps decide
+   the others. Frames between key frames keep the tracker's pose relative to their key frame
+   (`refine_frames` aligns them by ICP instead: it made no library target better).
 3. **Loop candidates**: key frames whose viewing direction in the map frame is within
    `loop_angle_deg` of the new key frame's (the target shows that side again) and which are
    at least `loop_min_travel_deg` of accumulated rotation back (not recent). Each is
@@ -30,7 +31,7 @@ corrected pose of every key frame, `seq` = the key frame's seq, after each optim
 trajectory writers and the evaluator; the last frame is made a key frame first, so the end of
 the run is aligned and loop-checked too).
 
-Cost: per frame one small ICP; per key frame the clouds, up to 1 + `local_edges` edge ICPs
+Cost: per frame the overlap test (and with `refine_frames` one small ICP); per key frame the clouds, up to 1 + `local_edges` edge ICPs
 and `loop_candidates` multi-scale loop ICPs; an optimisation only after a new loop edge.
 Memory: one down-sampled cloud per key frame (the images go to the mapper).
 
@@ -53,7 +54,7 @@ import numpy as np
 from rvdslam.nodes.lib import alignment, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
-from rvdslam.nodes.lib.edge_information import constraint, edge_information
+from rvdslam.nodes.lib.edge_information import constrained_only, constraint, edge_information
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.pose_graph_params import PoseGraphParams
 from rvdslam.runtime.node import Emitted, Processor
@@ -248,7 +249,7 @@ class PoseGraph(Processor):
         if p.refine_edges:
             check = self.align(kf, prev, guess, p.edge_max_dist)
             if check.accepted and not self._agrees(check):
-                T = self._constrained(check.T_target_source, guess, kf, prev)
+                T, _ = self._constrained(check.T_target_source, guess, kf, prev)
                 self.edges_refined += 1
             elif not check.accepted:
                 weight = UNCHECKED_WEIGHT
@@ -262,16 +263,18 @@ class PoseGraph(Processor):
 
     def _constrained(
         self, T: np.ndarray, guess: np.ndarray, kf: KeyFrame, prev: KeyFrame
-    ) -> np.ndarray:
-        """ICP's answer in the directions its data constrains, the tracker's step in the
-        others (`degeneracy`: a sphere's rotation, a disc's roll), as a left correction of
-        the guess in `prev`'s frame, where the information's points are."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """ICP's answer in the directions its data constrains (`edge_degenerate_ratio`), the
+        `guess` in the others (a sphere's rotation, the stage's roll), as a left correction
+        of the guess in `prev`'s frame, where the information's points are; and the
+        information of the answer without the unconstrained directions."""
         p = self.params
         info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
-        weak = constraint(info, prev.cloud, p.loop_degenerate_ratio)
+        weak = constraint(info, prev.cloud, p.edge_degenerate_ratio)
         if not weak.degenerate:
-            return T
-        return se3.exp(weak.project(se3.log(T @ se3.inv(guess)))) @ guess
+            return T, info
+        T = se3.exp(weak.project(se3.log(T @ se3.inv(guess)))) @ guess
+        return T, constrained_only(info, weak)
 
     def _agrees(self, check: Alignment) -> bool:
         """ICP's correction is within `edge_agree_*`: the tracker's step is kept."""
@@ -285,13 +288,9 @@ class PoseGraph(Processor):
         guess = se3.inv(self.node_pose(older.index)) @ self.node_pose(kf.index)
         check = self.align(kf, older, guess, self.params.edge_max_dist)
         if check.accepted and check.correction_deg <= self.params.edge_verify_deg:
-            info = edge_information(
-                kf.cloud, older.cloud, self.params.edge_max_dist[-1], check.T_target_source
-            )
+            T, info = self._constrained(check.T_target_source, guess, kf, older)
             self.graph.edges.append(
-                registration().PoseGraphEdge(
-                    kf.index, older.index, check.T_target_source, info, uncertain=True
-                )
+                registration().PoseGraphEdge(kf.index, older.index, T, info, uncertain=True)
             )
 
     def _gate(self, cloud: o3d.geometry.PointCloud, sigmas: float, fitness: float,

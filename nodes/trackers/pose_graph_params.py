@@ -65,6 +65,14 @@ class PoseGraphParams(Params):
         description="a local edge correcting the chain of checked edges by more is refused "
         "(the upper stage at 60 deg/s: such local edges, 4-10 deg, were wrong) [deg]",
     )
+    edge_degenerate_ratio: float = Field(
+        3e-3,
+        ge=0,
+        lt=1,
+        description="an edge's ICP answer and information are kept only in directions "
+        "carrying at least this fraction of the strongest's information; the tracker's step "
+        "decides the others [1]",
+    )
     edge_agree_m: float = Field(
         0.01,
         ge=0,
@@ -81,8 +89,12 @@ class PoseGraphParams(Params):
     frame_rmse_sigmas: float = Field(
         2.0, gt=0, description="frame refinement accepted at RMSE at most this many sigmas"
     )
+    # Off: over one revolution at 10 deg/s (model_tracker and rgbd_odometry, all library
+    # targets) frame ICP made no case better (cubesat 14.9 -> 14.2 mm ATE, debris 9.8 -> 8.8,
+    # upper_stage 45.7 -> 44.2 without it) and was most of the per-frame cost
     refine_frames: bool = Field(
-        True, description="align every frame to its key frame by ICP (off: tracker's relative pose)"
+        False,
+        description="align every frame to its key frame by ICP (off: tracker's relative pose)",
     )
     local_edges: int = Field(
         2, ge=0, le=10, description="extra edges to the key frames before the previous [1]"
