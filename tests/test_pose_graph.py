@@ -292,3 +292,27 @@ def test_false_loop_on_the_sphere_refused_true_loop_on_box_wing_accepted(offset:
     assert not false.accepted, evidence
     box_wing = Scenario(target="box_wing", background=False, spin_rate_dps=SPIN_DPS)
     _assert_true_loop_accepted(box_wing, graph, "box_wing")
+
+
+def test_never_worse_than_its_odometry_on_real_frames(redkitchen) -> None:
+    """redkitchen-50 (real 640x480 Kinect frames, hand-held): DIFODO, then the pose graph.
+    Its trajectory must be no worse than the odometry it was given (measured: odometry ATE
+    12.7 mm, end 52.3 mm / 2.70 deg; graph 8.4 mm, 39.4 mm / 2.24 deg, 8 key frames), and its
+    CPU rate is in the summary (19.7 Hz a frame on the calling thread at load 4.6)."""
+    from rvdslam.nodes.drivers.tum_reader import TumReader
+    from rvdslam.nodes.trackers.difodo import Difodo
+
+    tracker, graph = Difodo(), PoseGraph()
+    gt, odom = [], []
+    for event in TumReader(path=str(redkitchen)).generate():
+        posed = dict(tracker.process("frames", event["frames"]))["frames"]
+        gt.append(posed.gt_pose)
+        odom.append(posed.pose)
+        graph.process("frames", posed)
+    final = np.array([m.T for port, m in graph.finish() if port == "trajectory"])
+    before, after = errors(np.array(gt), np.array(odom)), errors(np.array(gt), final)
+    summary = graph.summary()
+    print("odometry", before, "graph", after, summary["keyframes"], summary["cpu_rate_hz"])
+    assert len(final) == len(gt) == 50
+    assert after[0] <= before[0] and after[1] <= before[1] and after[2] <= before[2]
+    assert summary["cpu_rate_hz"] > 0

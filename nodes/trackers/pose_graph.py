@@ -130,6 +130,9 @@ class PoseGraph(Processor):
         self.edges_kept_tracker = 0
         self.unchecked: set[tuple[int, int]] = set()  # odometry edges ICP could not check
         self.process_s = 0.0
+        # CPU of the calling thread: the wall rate under a loaded machine says little (ICP
+        # runs on this thread, `open3d_serial`)
+        self.process_cpu_s = 0.0
         self.optimise_s = 0.0
         self.frames_in = 0
         self._key_image: RGBDFrame | None = None  # the newest key frame's images
@@ -137,7 +140,7 @@ class PoseGraph(Processor):
 
     # --- per frame ------------------------------------------------------------------------
     def process(self, port: str, msg: PosedFrame) -> Emitted:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         self.frames_in += 1
         T_odom = np.array(msg.pose, dtype=float)
         out: list[tuple[str, Any]] = []
@@ -168,6 +171,7 @@ class PoseGraph(Processor):
         )
         out.append(("frames", msg.replace(pose=T)))
         self.process_s += time.perf_counter() - t0
+        self.process_cpu_s += time.thread_time() - c0
         return out
 
     def _is_keyframe(self, msg: PosedFrame, T_odom: np.ndarray) -> bool:
@@ -554,6 +558,7 @@ class PoseGraph(Processor):
             "optimisations": self.optimisations,
             "process_ms_mean": 1000 * self.process_s / n if n else None,
             "rate_hz": n / self.process_s if self.process_s else None,
+            "cpu_rate_hz": n / self.process_cpu_s if self.process_cpu_s else None,
             "optimise_ms_mean": 1000 * self.optimise_s / self.optimisations
             if self.optimisations
             else None,
