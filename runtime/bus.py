@@ -157,7 +157,9 @@ class Outlet:
         self._id = self._pub.id
         # asking Zenoh costs 0.1 ms a message (measured at 30 Hz): it tells us instead
         self._matching = False
-        self._listener = self._pub.declare_matching_listener(self._on_matching)
+        self._listener = self._pub.declare_matching_listener(
+            zenoh.handlers.Callback(self._on_matching, indirect=False)  # no thread of its own
+        )
         self._matching = bool(self._pub.matching_status.matching)
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down

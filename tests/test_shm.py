@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -18,7 +20,7 @@ from rvdslam.runtime import keys, shm
 from rvdslam.runtime.bus import LOCAL, Inlet, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.codec import frame_header, layout
 from rvdslam.runtime.screen import ANY
-from tests.conftest import read_summary, rvdslam, spawn, write_graph
+from tests.conftest import REPO, read_summary, rvdslam, spawn, write_graph
 
 pytestmark = pytest.mark.skipif(not shm.available(), reason="no /dev/shm on this host")
 H, W = 424, 512  # a 1 MB RGB-D frame: well above shm.MIN_BYTES
@@ -206,3 +208,16 @@ def test_shared_memory_false_sends_bytes_between_processes(tmp_path: Path) -> No
     bad = write_graph(tmp_path, "shared_memory: maybe\n" + _graph(60, 30.0), "bad.yaml")
     res = rvdslam("check", str(bad))
     assert res.returncode == 2 and "shared_memory" in res.stderr + res.stdout
+
+
+def test_a_process_that_never_closes_its_session_still_exits() -> None:
+    # a matching listener with a Python thread of its own kept such a process alive forever
+    code = (
+        "from rvdslam.runtime.bus import Inlet, Outlet, open_session\n"
+        "import threading\n"
+        "s = open_session([], [])\n"
+        "Outlet(s, 'rvdslam/exit-unit/cam/frames')\n"
+        "Inlet(s, 'rvdslam/exit-unit/cam/frames', 'lossless', 4, threading.Condition())\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], cwd=REPO, timeout=60, capture_output=True)
+    assert res.returncode == 0, res.stderr
