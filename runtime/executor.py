@@ -154,6 +154,7 @@ class Executor:
                 out_dir=self.opts.out_dir,
                 log=logging.getLogger(f"rvdslam.{spec.name}"),
                 graph_dir=self._graph_dir(),
+                read_outputs=frozenset(p for p in spec.cls.outputs if g.consumers(spec.name, p)),
             )
             try:
                 node = spec.build(ctx)

@@ -46,6 +46,12 @@ class NodeContext:
     out_dir: Path = field(default_factory=Path.cwd)
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("rvdslam"))
     graph_dir: Path | None = None  # the graph file's folder (None: a node built in code)
+    # the outputs some node of the graph reads (None: not known, as for a node built in code)
+    read_outputs: frozenset[str] | None = None
+
+    def is_read(self, port: str) -> bool:
+        """Whether output `port` has a reader, so a node may skip costly work nobody receives."""
+        return self.read_outputs is None or port in self.read_outputs
 
     def path(self, relative: str | Path) -> Path:
         """A path for an output file: relative paths land in the run folder."""
