@@ -89,7 +89,7 @@ def _left_out(f: dataclasses.Field, value: np.ndarray, c: Compression) -> bool:
     return c.depth_only and f.default is None and _is_colour(value)
 
 
-def _decompress(raw: memoryview, encoding: str) -> np.ndarray:
+def _decompress(raw: memoryview | np.ndarray, encoding: str) -> np.ndarray:
     import cv2
 
     img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
