@@ -100,7 +100,10 @@ def trees(before: str, tmp: Path, extra: list[str]) -> dict[str, dict[str, str]]
     old.mkdir(parents=True)
     archive = subprocess.run(["git", "archive", before], cwd=REPO, capture_output=True, check=True)
     subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
-    base = dict(os.environ)
+    # a second run after install reads cached bytecode; a shell that forbids writing it (some CI
+    # shells set PYTHONDONTWRITEBYTECODE) would time compiling every module instead: measured
+    # here, 72 of rvdslam's modules compiled on each `nodes`, 0.11 s of its CPU
+    base = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     path = os.pathsep.join([str(old.parent), *extra])
     return {"after": base, "before": {**base, "PYTHONPATH": path}}
 
@@ -136,8 +139,8 @@ def main() -> int:
         for name, argv in commands.items():
             got = {}
             for tree, env in envs.items():
-                if name.startswith("difodo"):
-                    measure([*CLI, *argv], env)  # first run: numba compiles or loads its cache
+                # the first run writes bytecode (and numba compiles or loads its cache)
+                measure([*CLI, *argv], env)
                 got[tree] = median([*CLI, *argv], env, args.repeat)
             for key, unit in (("wall", "s"), ("cpu", "s")):
                 a, b = got["after"][key], got["before"][key]

@@ -25,7 +25,9 @@ nodes:
   graph:
     type: pose_graph
     inputs: {frames: tracker/frames}
-    params: {keyframe_deg: 5.0, loop_angle_deg: 25.0}
+    # frame refinement, off by default, helps KISS-ICP: one revolution at 10 deg/s, ATE with it
+    # 7.8 / 8.2 mm on geo / box_wing, 13.5 / 13.5 mm without (bench/targets.py, --set)
+    params: {keyframe_deg: 5.0, loop_angle_deg: 25.0, refine_frames: true}
   mapper:
     type: keyframe_tsdf
     # lossless links even in a realtime run: a lost correction would leave the mesh inconsistent

@@ -91,7 +91,9 @@ class PoseGraphParams(Params):
     )
     # Off: over one revolution at 10 deg/s (model_tracker and rgbd_odometry, all library
     # targets) frame ICP made no case better (cubesat 14.9 -> 14.2 mm ATE, debris 9.8 -> 8.8,
-    # upper_stage 45.7 -> 44.2 without it) and was most of the per-frame cost
+    # upper_stage 45.7 -> 44.2 without it) and was most of the per-frame cost. KISS-ICP is
+    # the exception (geo 7.8 -> 13.5 mm, box_wing 8.2 -> 13.5 without it, the same study):
+    # graphs/pose_graph_kiss_icp.yaml turns it on.
     refine_frames: bool = Field(
         False,
         description="align every frame to its key frame by ICP (off: tracker's relative pose)",
