@@ -46,6 +46,18 @@ class _Link:
         self.out = Outlet(self.producer, self.key)
         _wait(lambda: self.out.matched() and self.out.slots and self.out.slots._readers)
 
+    def send_in_background(self, n: int) -> threading.Thread:
+        """A started thread sending frames 0..n-1, then the end of stream."""
+
+        def send() -> None:
+            for i in range(n):
+                self.out.send(_frame(i), time.time())
+            self.out.send_eos()
+
+        sender = threading.Thread(target=send)
+        sender.start()
+        return sender
+
     def take(self) -> RGBDFrame | None:
         """The next message (None at the end of stream)."""
         with self.wake:
@@ -75,12 +87,7 @@ def test_a_reader_that_keeps_every_frame_never_sees_one_overwritten() -> None:
     link = _Link()
     n = 3 * shm.MIN_SLOTS * 2  # several times round the ring
     try:
-        sender = threading.Thread(
-            target=lambda: (
-                [link.out.send(_frame(i), time.time()) for i in range(n)] + [link.out.send_eos()]
-            )
-        )
-        sender.start()
+        sender = link.send_in_background(n)
         kept = []
         while (msg := link.take()) is not None:
             assert not msg.depth.flags.writeable  # read-only, as everything from the bus
@@ -100,12 +107,7 @@ def test_a_slow_lossless_reader_holds_the_producer_back() -> None:
     link = _Link(queue=2)
     n = 4 * shm.MIN_SLOTS
     try:
-        sender = threading.Thread(
-            target=lambda: (
-                [link.out.send(_frame(i), time.time()) for i in range(n)] + [link.out.send_eos()]
-            )
-        )
-        sender.start()
+        sender = link.send_in_background(n)
         seen = []
         while (msg := link.take()) is not None:
             assert (msg.depth == msg.seq).all()  # still what was written: not reused under us
