@@ -50,7 +50,7 @@ def open_session(
     connect: Sequence[str] = (),
     shm: bool = True,
     security: Mapping[str, Any] | None = None,
-    slots: bool | None = None,
+    slots: bool = True,
 ) -> zenoh.Session:
     """A peer session with multicast scouting off: endpoints are always explicit.
 
@@ -70,7 +70,7 @@ def open_session(
     for path, value in (security or {}).items():
         conf.insert_json5(path, json.dumps(value))
     session = zenoh.open(conf)
-    if shm and (slots is None or slots) and shm_available():
+    if shm and slots and shm_available():
         _SHM_SESSIONS.add(str(session.zid()))
     return session
 
