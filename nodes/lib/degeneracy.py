@@ -88,7 +88,7 @@ def view_extent(depth_m: np.ndarray, K: np.ndarray, stride: int = 4) -> tuple[np
     return c, float(np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1))))
 
 
-def _about(pivot: np.ndarray) -> np.ndarray:
+def about_pivot(pivot: np.ndarray) -> np.ndarray:
     """A with delta = A delta_c: a motion about the camera from one about `pivot`."""
     A = np.eye(6)
     A[:3, 3:] = np.array(
@@ -120,7 +120,7 @@ class Constraint:
 
     def project(self, delta: np.ndarray) -> np.ndarray:
         """`delta` (x y z rx ry rz about the camera) without its unconstrained components."""
-        A = _about(self.pivot)
+        A = about_pivot(self.pivot)
         s = np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m, self.lever_m])
         V = self.vectors[:, self.constrained]
         scaled = np.linalg.solve(A, delta) * s
@@ -131,7 +131,7 @@ def analyse(information: np.ndarray, pivot: np.ndarray, lever_m: float, ratio: f
     """Which eigen-directions of `information` (of x y z rx ry rz about the camera) carry at
     least `ratio` of the largest eigenvalue, motions taken about `pivot` with rotations as
     `lever_m` metres of surface motion per radian."""
-    A = _about(np.asarray(pivot, dtype=float))
+    A = about_pivot(np.asarray(pivot, dtype=float))
     s = 1.0 / np.array([1.0, 1.0, 1.0, lever_m, lever_m, lever_m])
     H = (A.T @ information @ A) * s[:, None] * s[None, :]
     values, vectors = np.linalg.eigh(0.5 * (H + H.T))

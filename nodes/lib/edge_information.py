@@ -57,7 +57,7 @@ def constrained_only(info_o3d: np.ndarray, weak: degeneracy.Constraint) -> np.nd
     `constraint`), floored as in `edge_information`: an edge then says nothing where its data
     says nothing, and the other edges (the tracker's steps) decide there."""
     info = info_o3d[np.ix_(O3D_ORDER, O3D_ORDER)]
-    A = degeneracy._about(weak.pivot)  # noqa: SLF001 - the same pivot change as `analyse`
+    A = degeneracy.about_pivot(weak.pivot)  # the same pivot change as `analyse`
     s = np.array([1.0, 1.0, 1.0, weak.lever_m, weak.lever_m, weak.lever_m])
     V = weak.vectors[:, weak.constrained]
     H = (V * weak.values[weak.constrained]) @ V.T  # about the pivot, scaled

@@ -12,7 +12,8 @@ odometry can be taken out by closing loops. Per tracked frame:
    to the ones before the previous. An ICP edge keeps its answer and its information only in
    the directions its data constrains (`edge_degenerate_ratio`); the tracker's steps decide
    the others. Frames between key frames keep the tracker's pose relative to their key frame
-   (`refine_frames` aligns them by ICP instead: it made no library target better).
+   (`refine_frames` aligns them by ICP instead: it made no case of the model tracker or
+   RGB-D odometry better, but helps KISS-ICP, whose shipped graph turns it on).
 3. **Loop candidates**: key frames whose viewing direction in the map frame is within
    `loop_angle_deg` of the new key frame's (the target shows that side again) and which are
    at least `loop_min_travel_deg` of accumulated rotation back (not recent). Each is
