@@ -39,7 +39,6 @@ LINE, GT_LINE = -2.0, -3.5
 TRACKING = "plots/tracking"
 # telemetry figures plotted per node, as `plots/<key>/<node>`: (status key, legend suffix)
 NODE_SERIES = {"rate_hz": "", "queue": " queue", "drops": " drops", "latency_ms": ""}
-# the status table's columns: (heading, status key, format)
 # Saving, Rerun's batcher flushes every 2 s instead of 0.2: its memory grows with the number
 # of chunks written (and it takes more when it closes the file). The viewer node alone, fed at
 # 15 Hz as in the main job, 750 frames: +7.3 MB while logging and +2.4 MB at the close against
