@@ -2,8 +2,9 @@
 across processes, against dora-rs on the same frames in the same run (`bench/dora_peer.py`),
 and the runtime's overhead against calling the same nodes in a plain loop.
 
-Across processes rvdslam's frames travel in shared memory (`runtime.shm`); the same runtime
-with it left out (`bytes`: the whole payload through Zenoh, as before) and raw Zenoh run in the
+Across processes rvdslam's frames travel in shared memory (`runtime.shm`), the source filling
+a slot it was lent (`Outlet.loan`, no copy on send); the same runtime with `send` copying the
+frame into a slot (`copy`), with shared memory left out (`bytes`: the whole payload through Zenoh, as before) and raw Zenoh run in the
 same run: raw is a bytes put of the same frame, its callback copying the payload out
 (zenoh-python has no buffer view), no codec, no screen and no hand-off to a node's thread.
 CPU time of both processes is reported per frame.
@@ -40,7 +41,9 @@ import json, resource, sys, time, numpy as np, zenoh
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
-payload = sys.argv[5]  # rvdslam | bytes (rvdslam without shared memory slots) | raw
+# rvdslam (the source fills a loaned slot) | copy (send copies the frame into a slot) |
+# bytes (rvdslam without shared memory slots) | raw
+payload = sys.argv[5]
 s = open_session([], [endpoint], slots=payload != "bytes")
 out = Outlet(s, key)
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -54,6 +57,10 @@ cpu = time.process_time()
 for i in range(n):
     if payload == "raw":
         pub.put(raw, attachment=json.dumps([i, time.time()]).encode())
+    elif payload == "rvdslam":  # as a camera driver would: the frame is made in the loan
+        a = out.loan(depth=((424, 512), np.uint16), color=((424, 512, 3), np.uint8))
+        a["depth"][:], a["color"][:] = 1, 1
+        out.send(RGBDFrame(seq=i, depth=a.pop("depth"), color=a.pop("color")), time.time())
     else:
         out.send(frame.replace(seq=i), time.time())
     if period:
@@ -120,7 +127,8 @@ def hop(
     cross_process: bool, n: int, period: float, delay: float = 0.0, payload: str = "rvdslam"
 ) -> dict:
     """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless);
-    across processes `payload` "raw" is bare Zenoh instead of the runtime's outlet/inlet,
+    across processes `payload` "rvdslam" has the source fill loaned slots, "copy" has `send`
+    copy the frame into a slot, "raw" is bare Zenoh instead of the runtime's outlet/inlet,
     "bytes" the runtime without its shared-memory slots."""
     key = keys.data("bench", "pub", f"frames{int(cross_process)}{period}{delay}{payload}")
     if cross_process:
@@ -217,17 +225,23 @@ def compare(n: int, warmup: int = 10) -> None:
     figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
     figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
     figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
-    ours, old, floor, peer = _paced(n, warmup)
+    ours, copied, old, floor, peer = _paced(n, warmup)
     for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
         a, b = np.percentile(ours["lat"], q), np.percentile(peer["lat"], q)
         figure(f"hop 1,085,440 B at 30 Hz, 2 processes, p{q}", a, "ms", b / a, "dora-rs", goal)
+        figure(f"  rvdslam, send copies into a slot, p{q}", np.percentile(copied["lat"], q), "ms")
         figure(f"  rvdslam without shm slots (bytes), p{q}", np.percentile(old["lat"], q), "ms")
         figure(f"  raw Zenoh, same frames and rate, p{q}", np.percentile(floor["lat"], q), "ms")
         figure(f"  dora-rs 1.1 same frames, p{q}", b, "ms")
     figure(
         "  rvdslam: 30 Hz frames that went in shm slots", ours["in_slots"], f"of {ours['frames']}"
     )
-    for name, res in (("rvdslam", ours), ("rvdslam bytes", old), ("raw Zenoh", floor)):
+    for name, res in (
+        ("rvdslam", ours),
+        ("rvdslam copy", copied),
+        ("rvdslam bytes", old),
+        ("raw Zenoh", floor),
+    ):
         figure(f"  CPU of both processes per frame, {name}", res["cpu_ms"], "ms")
     ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
     gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
@@ -240,11 +254,12 @@ def compare(n: int, warmup: int = 10) -> None:
 
 
 def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
-    """30 Hz hops of rvdslam, raw Zenoh and dora-rs, interleaved over `rounds` so that a
+    """30 Hz hops of rvdslam (loaned slots, copied slots, bytes), raw Zenoh and dora-rs,
+    interleaved over `rounds` so that a
     change of load hits them all; latencies in ms after each run's warm-up, pooled."""
     from bench import dora_peer
 
-    runs = ("rvdslam", "bytes", "raw", "dora")
+    runs = ("rvdslam", "copy", "bytes", "raw", "dora")
     pooled: dict[str, dict] = {r: {"lat": [], "cpu": 0.0, "frames": 0, "in_slots": 0} for r in runs}
     for _ in range(rounds):
         for r in runs:

@@ -183,14 +183,27 @@ class Outlet:
             self.publish(msg, meta)
         self.sent += 1
 
+    def _local_readers(self) -> frozenset[str]:
+        """The shared-memory readers of this process's inlets: they get the message itself."""
+        return frozenset(i.reader.name for i in LOCAL.inlets(self.key) if i.reader)
+
+    def loan(self, **arrays: tuple[tuple[int, ...], Any]) -> dict[str, np.ndarray]:
+        """Arrays (name=(shape, dtype)) for the next message, to fill and then `send`: in a
+        slot of shared memory when a consumer of another process of this host reads them
+        there, so the send copies nothing; plain (uninitialised) arrays otherwise."""
+        lent = None
+        if self.slots is not None and self.compression == NONE and self._matching:
+            lent = self.slots.loan(arrays, skip=self._local_readers())
+        return lent or {k: np.empty(shape, dtype) for k, (shape, dtype) in arrays.items()}
+
     def publish(self, msg: Message, meta: dict[str, Any]) -> None:
         """Put one message on the wire for the consumers in other processes: its arrays in
         shared memory for those of this host that announced themselves, else inline."""
         lay = layout(msg, meta, self.compression)
         payload = None
         if self.slots is not None:
-            local = frozenset(i.reader.name for i in LOCAL.inlets(self.key) if i.reader)
-            payload = self.slots.payload(lay, wait=not self.realtime, skip=local)
+            skip = self._local_readers()
+            payload = self.slots.payload(lay, wait=not self.realtime, skip=skip)
         self._put(payload if payload is not None else lay.joined())
 
     def send_eos(self) -> None:

@@ -56,7 +56,8 @@ class CodecError(ValueError):
     """A payload that is not a message of this wire version."""
 
 
-def _pad(n: int) -> int:
+def padding(n: int) -> int:
+    """The zero bytes after `n` bytes that align what follows them."""
     return (-n) % _ALIGN
 
 
@@ -101,11 +102,13 @@ def _decompress(raw: memoryview | np.ndarray, encoding: str) -> np.ndarray:
 @dataclass
 class Layout:
     """A message laid out for the wire: its header and the array buffers that follow it
-    (each padded to `_ALIGN`), `size` bytes in all."""
+    (each padded to `_ALIGN`), `size` bytes in all; `arrays` names each array's own buffer
+    (shared memory places them itself: `runtime.shm`)."""
 
     header: dict[str, Any]
     buffers: list[bytes | memoryview]
     size: int
+    arrays: list[tuple[str, bytes | memoryview]] = dataclasses.field(default_factory=list)
 
     def joined(self) -> bytes:
         """The whole payload: framed header, then the buffers."""
@@ -121,6 +124,7 @@ def layout(
     fields: dict[str, Any] = {}
     arrays: dict[str, list[Any]] = {}
     buffers: list[bytes | memoryview] = []
+    named: list[tuple[str, bytes | memoryview]] = []
     offset = 0
     for f in dataclasses.fields(msg):
         value = getattr(msg, f.name)
@@ -136,21 +140,22 @@ def layout(
                 raw, encoding = packed
             arrays[f.name] = [value.dtype.str, list(value.shape), offset, len(raw), encoding]
             buffers.append(raw)
-            pad = _pad(len(raw))
+            named.append((f.name, raw))
+            pad = padding(len(raw))
             if pad:
                 buffers.append(b"\0" * pad)
             offset += len(raw) + pad
         else:
             fields[f.name] = value
     header = {"type": type(msg).__name__, "fields": fields, "arrays": arrays, "meta": meta or {}}
-    return Layout(header, buffers, offset)
+    return Layout(header, buffers, offset, named)
 
 
 def frame_header(header: dict[str, Any]) -> bytes:
     """The prefix and JSON header, padded so that the buffers after it are aligned."""
     raw = json.dumps(header, separators=(",", ":")).encode()
     head = _PREFIX.pack(MAGIC, WIRE_VERSION, len(raw)) + raw
-    return head + b"\0" * _pad(len(head))
+    return head + b"\0" * padding(len(head))
 
 
 def encode(
@@ -191,7 +196,7 @@ def parse(payload: bytes | bytearray | memoryview) -> tuple[dict[str, Any], memo
     if not isinstance(header, dict):
         raise CodecError("header is not a JSON object")
     base = start + hlen
-    return header, view[min(len(view), base + _pad(base)) :]
+    return header, view[min(len(view), base + padding(base)) :]
 
 
 def message_class(header: dict[str, Any]) -> type[Message]:

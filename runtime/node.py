@@ -15,7 +15,7 @@ an iterable of ``(port, message)`` pairs (several messages per port). Sources im
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -48,6 +48,18 @@ class NodeContext:
     graph_dir: Path | None = None  # the graph file's folder (None: a node built in code)
     # the outputs some node of the graph reads (None: not known, as for a node built in code)
     read_outputs: frozenset[str] | None = None
+    # lends the arrays of a message to emit (`Outlet.loan`); set by the runtime
+    lender: Callable[[str, dict[str, Any]], dict[str, Any]] | None = None
+
+    def loan(self, port: str, **arrays: tuple[tuple[int, ...], Any]) -> dict[str, Any]:
+        """Arrays (name=(shape, dtype)) to fill for the next message on output `port`: in
+        shared memory when it goes to another process of this host, so sending it copies
+        nothing; plain uninitialised arrays otherwise (a node built in code)."""
+        if self.lender is not None:
+            return self.lender(port, arrays)
+        import numpy as np
+
+        return {k: np.empty(shape, dtype) for k, (shape, dtype) in arrays.items()}
 
     def is_read(self, port: str) -> bool:
         """Whether output `port` has a reader, so a node may skip costly work nobody receives."""

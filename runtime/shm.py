@@ -29,6 +29,7 @@ import atexit
 import contextlib
 import itertools
 import logging
+import math
 import mmap
 import os
 import re
@@ -36,6 +37,7 @@ import struct
 import threading
 import time
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,7 +45,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rvdslam.runtime.codec import CodecError, Layout, frame_header
+from rvdslam.runtime.codec import CodecError, Layout, frame_header, padding
 
 log = logging.getLogger("rvdslam")
 
@@ -180,6 +182,14 @@ class _Cells:
         return bool(c[2 * MAX_SLOTS] > stamp and c[MAX_SLOTS + slot] < stamp)
 
 
+@dataclass
+class _Loan:
+    """A slot lent to a producer (`SlotWriter.loan`): taken until its arrays are collected."""
+
+    used: int  # bytes the loaned arrays take from the slot's start (aligned)
+    sent: bool = False  # a message with them went out: a second one gets copies
+
+
 class _Ring:
     """One segment of `slots` equal slots, and who must release each."""
 
@@ -193,9 +203,13 @@ class _Ring:
         self.bytes = np.frombuffer(self.mm, np.uint8)
         self.holders: list[list[_Cells]] = [[] for _ in range(slots)]
         self.written = [-1] * slots
+        self.loans: dict[int, _Loan] = {}
+        self.start = self.bytes.ctypes.data + self.base  # the address of slot 0
         self._finalizer = weakref.finalize(self, _drop_segment, self.name, self.mm)
 
     def free(self, slot: int) -> bool:
+        if slot in self.loans:
+            return False
         return all(h.done_with(slot, self.written[slot]) for h in self.holders[slot])
 
     def all_free(self) -> bool:
@@ -210,17 +224,61 @@ class _Ring:
                 return slot
         return None
 
-    def write(self, slot: int, stamp: int, lay: Layout, holders: list[_Cells]) -> None:
-        """The message's buffers into `slot`, stamped once they are all there."""
+    def lend(self, slot: int, specs: list[tuple[str, tuple[int, ...], np.dtype]]) -> dict:
+        """Writable arrays of `specs` (name, shape, dtype) one after the other in `slot`, which
+        stays taken until the last of them - and of any view of them - is collected."""
+        self.stamps[slot] = -1  # being written: a reader that copies without waiting refuses it
+        self.holders[slot] = []
+        # its own root array: numpy's views of it keep it (not the ring's array) as their base
+        root = np.frombuffer(self.mm, np.uint8, self.slot_size, self.base + slot * self.slot_size)
+        out, at = {}, 0
+        for name, shape, dtype in specs:
+            n = math.prod(shape) * dtype.itemsize
+            out[name] = root[at : at + n].view(dtype).reshape(shape)
+            at += n + padding(n)
+        self.loans[slot] = _Loan(at)
+        weakref.finalize(root, self.loans.pop, slot, None)
+        return out
+
+    def loaned_slot(self, lay: Layout) -> int | None:
+        """The lent slot that arrays of `lay` are in, if they are of a loan not yet sent."""
+        for _, raw in lay.arrays:
+            if len(raw):
+                slot = (np.frombuffer(raw, np.uint8).ctypes.data - self.start) // self.slot_size
+                loan = self.loans.get(slot)
+                if loan is not None and not loan.sent:
+                    return slot
+        return None
+
+    def write(self, slot: int, stamp: int, lay: Layout, holders: list[_Cells]) -> dict | None:
+        """The message's arrays into `slot`, stamped once they are all there: those lent from
+        it are there already, the others follow them. Returns the header's `arrays` as
+        placed, or None if they do not fit (then the slot is left as it was)."""
+        lo = self.base + slot * self.slot_size
+        first, end = self.start + slot * self.slot_size, self.start + (slot + 1) * self.slot_size
+        loan = self.loans.get(slot)
+        lent = loan is not None and not loan.sent
+        at = loan.used if lent else 0
+        arrays, copies = dict(lay.header["arrays"]), []
+        for name, raw in lay.arrays:
+            src = np.frombuffer(raw, np.uint8)
+            address, n = src.ctypes.data, len(src)
+            if lent and n and first <= address and address + n <= end:
+                off = address - first  # filled in place by its producer: no copy
+            else:
+                off, at = at, at + n + padding(n)
+                copies.append((lo + off, src))
+            arrays[name] = [*arrays[name][:2], off, *arrays[name][3:]]
+        if at > self.slot_size:
+            return None
         self.stamps[slot] = -1
-        at = self.base + slot * self.slot_size
-        for buf in lay.buffers:
-            n = len(buf)
-            if n:
-                self.bytes[at : at + n] = np.frombuffer(buf, np.uint8)
-            at += n
+        for where, src in copies:
+            self.bytes[where : where + len(src)] = src
+        if lent:
+            loan.sent = True
         self.written[slot], self.holders[slot] = stamp, holders
         self.stamps[slot] = stamp
+        return arrays
 
     def close(self) -> None:
         self._finalizer()
@@ -249,7 +307,7 @@ class SlotWriter:
         self._retired: list[_Ring] = []
         self._stamp = 0
         self.closed = False
-        self.stats = {"in_slots": 0, "inline": 0, "no_slot": 0, "waited_s": 0.0}
+        self.stats = {"in_slots": 0, "loaned": 0, "inline": 0, "no_slot": 0, "waited_s": 0.0}
         self._sub = session.liveliness().declare_subscriber(
             f"{key}/@shm/*", zenoh.handlers.Callback(self._on_token, indirect=False), history=True
         )
@@ -271,24 +329,56 @@ class SlotWriter:
         with self._lock:
             self._readers[name] = _Cells(name, mm, cells)
 
+    def _holders(self, skip: frozenset[str]) -> list[_Cells]:
+        with self._lock:
+            return [c for n, c in self._readers.items() if n not in skip]
+
+    def loan(
+        self, specs: Mapping[str, tuple[tuple[int, ...], Any]], skip: frozenset[str] = frozenset()
+    ) -> dict[str, np.ndarray] | None:
+        """Writable arrays (name -> (shape, dtype)) for one message, in a free slot, that the
+        producer fills and sends with no copy; None when no reader would find them in shared
+        memory or no slot is free right now (then `payload` copies, waiting on a lossless
+        link: a loan never waits, so frames a local consumer keeps cannot stall it)."""
+        if self.closed or not self._holders(skip):
+            return None
+        shapes = [
+            (k, tuple(int(n) for n in shape), np.dtype(dt)) for k, (shape, dt) in specs.items()
+        ]
+        sizes = [math.prod(shape) * dt.itemsize for _, shape, dt in shapes]
+        size = sum(n + padding(n) for n in sizes)
+        if size < MIN_BYTES:
+            return None
+        ring = self._ring_for(size)
+        slot = ring.take()
+        if slot is None:
+            self.stats["no_slot"] += 1
+            return None
+        self.stats["loaned"] += 1
+        return ring.lend(slot, shapes)
+
     def payload(self, lay: Layout, wait: bool, skip: frozenset[str] = frozenset()) -> bytes | None:
         """A descriptor of `lay` written into a slot, or None: send it inline. `wait`: a
-        lossless link (wait for a slot); `skip`: readers that are not served over Zenoh."""
-        with self._lock:
-            holders = [c for n, c in self._readers.items() if n not in skip]
+        lossless link (wait for a slot); `skip`: readers that are not served over Zenoh.
+        Arrays of a loan (`loan`) stay where they are, in its slot."""
+        holders = self._holders(skip)
         if lay.size < MIN_BYTES or not holders or self.closed:
             self.stats["inline"] += 1
             return None
         ring = self._ring_for(lay.size)
-        slot = self._take(ring, wait)
+        slot = ring.loaned_slot(lay)
         if slot is None:
+            slot = self._take(ring, wait)
+        arrays = None
+        if slot is not None:
+            arrays = ring.write(slot, self._stamp + 1, lay, holders)
+        if arrays is None:
             self.stats["no_slot"] += 1
             return None
         self._stamp += 1
-        ring.write(slot, self._stamp, lay, holders)
         self.stats["in_slots"] += 1
         desc = [HOST, ring.name, slot, self._stamp, [h.name for h in holders]]
-        return frame_header({**lay.header, "shm": desc})
+        return frame_header({**lay.header, "arrays": arrays, "shm": desc})
 
     def _ring_for(self, size: int) -> _Ring:
         """The ring, replaced by a bigger one if `size` does not fit; retired rings go once

@@ -122,6 +122,59 @@ def test_a_slow_lossless_reader_holds_the_producer_back() -> None:
         link.close()
 
 
+def _loaned(link: _Link, i: int) -> RGBDFrame:
+    """Frame `i` written by its producer straight into a loaned slot."""
+    a = link.out.loan(depth=((H, W), np.uint16), color=((H, W, 3), np.uint8))
+    a["depth"][:], a["color"][:] = i, i % 251
+    return RGBDFrame(seq=i, depth=a["depth"], color=a["color"], gt_pose=np.eye(4) * i)
+
+
+def test_a_loaned_frame_travels_without_a_copy_and_arrives_whole() -> None:
+    link = _Link()
+    n = 3 * shm.MIN_SLOTS  # round the ring
+    try:
+        for i in range(n):
+            link.out.send(_loaned(link, i), time.time())
+            msg = link.take()
+            assert msg.seq == i and (msg.depth == i).all() and (msg.color == i % 251).all()
+            assert (msg.gt_pose == np.eye(4) * i).all()  # not loaned: copied after the loan
+            del msg
+        stats = link.out.slots.stats
+        assert stats["loaned"] == n and stats["in_slots"] == n and stats["no_slot"] == 0
+        assert link.inlet.reader.in_place == n
+    finally:
+        link.close()
+
+
+def test_a_loaned_slot_is_not_reused_while_its_arrays_or_views_live() -> None:
+    link = _Link()
+    try:
+        kept = _loaned(link, 7)
+        view = kept.depth[100:]  # numpy's views point at the loan, not at the ring
+        link.out.send(kept, time.time())
+        del kept
+        assert link.take().seq == 7
+        for i in range(8, 8 + 3 * shm.MIN_SLOTS):  # the consumer released slot 7 long ago
+            link.out.send(_loaned(link, i), time.time())
+            assert link.take().seq == i
+        assert (view == 7).all()  # never written under the producer's view
+    finally:
+        link.close()
+
+
+def test_a_loan_without_a_shared_memory_reader_is_plain_memory() -> None:
+    ep = free_tcp_endpoint()
+    consumer, producer = open_session([ep], [], slots=False), open_session([], [ep], slots=False)
+    out = Outlet(producer, keys.data("shm-unit", "cam", "bytes"))
+    try:
+        a = out.loan(depth=((H, W), np.uint16))
+        assert out.slots is None and a["depth"].flags.owndata  # np.empty: nothing lent
+    finally:
+        out.close()
+        consumer.close()
+        producer.close()
+
+
 def _forged(link: _Link, desc: list, lseq: int) -> bytes:
     lay = layout(_frame(0), {"lseq": lseq})
     return frame_header({**lay.header, "shm": desc})
