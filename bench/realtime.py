@@ -31,19 +31,18 @@ import yaml
 
 from bench.figures import REDKITCHEN, REPO, figure
 
-# (case, --set overrides): the scenario rendered live, and recordings replayed as a camera
+# the shipped arc (recorded at 15 Hz) replayed as a camera
+ARC = [
+    "camera.type=tum_reader",
+    "camera.mode=virtual_camera",
+    "camera.path=recordings/scenario-arc",
+]
+# (case, rate, --set overrides): the scenario rendered live, and recordings replayed as a camera
 CASES: list[tuple[str, float, list[str]]] = [
     ("scenario 15 Hz", 15.0, ["camera.rate_hz=15"]),
     ("scenario 30 Hz", 30.0, ["camera.rate_hz=30"]),
-    (
-        "scenario-arc replay 15 Hz",
-        15.0,
-        [
-            "camera.type=tum_reader",
-            "camera.mode=virtual_camera",
-            "camera.path=recordings/scenario-arc",
-        ],
-    ),
+    ("scenario-arc replay 15 Hz", 15.0, ARC),
+    ("scenario-arc replay 30 Hz", 30.0, [*ARC, "camera.rate_hz=30"]),  # stamps rescaled
 ]
 
 

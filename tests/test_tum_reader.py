@@ -294,8 +294,25 @@ def test_shipped_recording_reads_back_with_consistent_ground_truth() -> None:
         assert len(p) > 8000 and np.median(d.numpy()) < 3e-3
 
 
-def _run_graph(tmp_path: Path, mode: str, reader_mode: str, stop: int) -> dict:
-    """Run tum_reader -> recorder through the runtime (`rvdslam run`) and return summary.json."""
+def test_rate_hz_makes_the_recording_a_faster_sensor_with_its_ground_truth() -> None:
+    recorded, frames = _read(path=str(DATA), stop=10)
+    faster, fast = _read(path=str(DATA), stop=10, rate_hz=60.0, mode="virtual_camera")
+    assert faster.rate_hz == 60.0 and faster.summary()["recorded_rate_hz"] == recorded.rate_hz
+    # the stamps are those of a 60 Hz camera from the same first stamp, the images and the
+    # ground truth of each frame unchanged
+    t0 = frames[0].stamp
+    assert [f.stamp for f in fast] == pytest.approx([t0 + (f.stamp - t0) / 2 for f in frames])
+    assert np.diff([f.stamp for f in fast]) == pytest.approx(np.full(9, 1 / 60), rel=1e-3)
+    for a, b in zip(frames, fast, strict=True):
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.gt_pose, b.gt_pose)
+    with pytest.raises(ValueError, match="rate_hz"):
+        TumReader(path=str(DATA), rate_hz=0)
+
+
+def _run_graph(tmp_path: Path, mode: str, reader_mode: str, stop: int, extra: str = "") -> dict:
+    """Run tum_reader -> recorder through the runtime (`rvdslam run`) and return summary.json;
+    `extra`: more params, written after `stop` (the run folder is named by them too)."""
     import json
     import subprocess
     import sys
@@ -304,10 +321,10 @@ def _run_graph(tmp_path: Path, mode: str, reader_mode: str, stop: int) -> dict:
     graph.write_text(
         f"name: {reader_mode.replace('_', '-')}\nmode: {mode}\nnodes:\n"
         f"  camera: {{type: tum_reader, params: {{path: '{DATA}', mode: {reader_mode}, "
-        f"stop: {stop}}}}}\n"
+        f"stop: {stop}{extra}}}}}\n"
         "  rec: {type: recorder, inputs: {frames: camera/frames}, params: {path: rec}}\n"
     )
-    out = tmp_path / f"run-{reader_mode}"
+    out = tmp_path / f"run-{reader_mode}{extra.replace(': ', '-').replace(', ', '_')}"
     exe = Path(sys.executable).parent / "rvdslam"
     proc = subprocess.run(
         [str(exe), "run", str(graph), "--out", str(out), "--quiet"],
@@ -333,6 +350,16 @@ def test_file_reader_loses_nothing_and_virtual_camera_keeps_the_recorded_rate(tm
     # every frame is either received or counted as dropped, never silently lost
     link = rec["links"]["frames"]
     assert link["received"] + link["dropped"] == 30 and rec["in"] == link["received"]
+
+    # the 30 Hz recording as a 60 Hz camera: paced by the rescaled stamps, twice as fast
+    s = _run_graph(tmp_path, "realtime", "virtual_camera", 30, ", rate_hz: 60")
+    cam = s["nodes"]["camera"]
+    assert cam["out"] == 30 and cam["summary"]["rate_hz"] == 60
+    paced = cam["last_at"] - cam["first_at"] - cam["primed_s"]  # the clock starts at frame 1
+    assert paced >= 28 / 60 * 0.95
+    assert paced - cam["behind_max_s"] < 28 / 30  # what the recorded rate would have taken
+    stamps = tum.read_index(tmp_path / "run-virtual_camera_rate_hz-60/rec/depth.txt").stamps
+    assert np.median(np.diff(stamps)) == pytest.approx(1 / 60, rel=1e-3)
 
 
 def test_a_tum_benchmark_folder_needs_no_intrinsics_or_scale(tmp_path) -> None:

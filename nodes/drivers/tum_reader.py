@@ -5,6 +5,11 @@
   `rate_hz` estimated from the stamps); the runtime paces emission by the message stamps in
   realtime and counts the frames nobody took in time.
 
+`rate_hz` makes the recording a sensor of another rate (a 15 Hz recording replayed as a 30 Hz
+camera): the stamps are rescaled about the first frame's, so the runtime paces by them and
+every node sees that rate; each frame keeps its own ground truth (matched by frame, not by the
+new stamp).
+
 Frames pair `depth.txt` with `rgb.txt` by nearest timestamp within `max_gap_s` (as TUM's
 `associate.py`) or line by line (as the thesis); ground truth attaches by nearest stamp (or
 line). Index problems (missing file, unreadable, out-of-order or repeated stamps, an empty
@@ -95,6 +100,13 @@ class TumReader(Source):
         start: int = Field(0, ge=0, description="first frame (after pairing)")
         stop: int | None = Field(None, ge=0, description="frame to stop before (None: all)")
         stride: int = Field(1, ge=1, le=10000, description="take every n-th frame")
+        rate_hz: float | None = Field(
+            None,
+            gt=0,
+            le=1000,
+            description="be a sensor of this rate: stamps rescaled about the first frame's, "
+            "ground truth kept per frame (None: the recorded rate)",
+        )
         color: bool = Field(True, description="read colour images (False: depth only)")
         ground_truth: bool = Field(True, description="attach groundtruth.txt when present")
         fx: float | None = Field(None, gt=0, description="focal length x [px] (over the file)")
@@ -144,7 +156,9 @@ class TumReader(Source):
                 f"of {len(pairs)}"
             )
         stamps = depth.stamps[[d for d, _, _ in self.frames]]
-        self.rate_hz = float(1.0 / np.median(np.diff(stamps))) if len(stamps) > 1 else 30.0
+        self.recorded_hz = float(1.0 / np.median(np.diff(stamps))) if len(stamps) > 1 else 30.0
+        self.rate_hz = p.rate_hz or self.recorded_hz
+        self.stamp0, self.time_scale = float(stamps[0]), self.recorded_hz / self.rate_hz
         self.paced = p.mode == "virtual_camera"
         self.size: tuple[int, int] | None = None  # (height, width) of the first frame read
         self.read = self.skipped = self.gt_frames = 0
@@ -292,6 +306,11 @@ class TumReader(Source):
             )
         return img
 
+    def stamp(self, d: int) -> float:
+        """The stamp of depth line `d` at this sensor's rate (the recorded one unchanged)."""
+        t = float(self.depth_index.stamps[d])
+        return t if self.time_scale == 1 else self.stamp0 + (t - self.stamp0) * self.time_scale
+
     def read_frame(self, n: int) -> RGBDFrame:
         """Frame `n` of the selection (raises `BadFrameError` for a bad image)."""
         d, c, g = self.frames[n]
@@ -300,7 +319,7 @@ class TumReader(Source):
         fx, fy, cx, cy = self.K
         return RGBDFrame(
             seq=n,
-            stamp=float(self.depth_index.stamps[d]),
+            stamp=self.stamp(d),
             depth=depth,
             color=color,
             depth_scale=self.depth_scale,
@@ -349,6 +368,7 @@ class TumReader(Source):
             "gt_frames": self.gt_frames,
             "unpaired": self.unpaired,
             "rate_hz": self.rate_hz,
+            "recorded_rate_hz": self.recorded_hz,
             "camera": self.preset or "files",
             "notes": self.notes,
         }
