@@ -3,8 +3,10 @@ same pipeline run losslessly on the same frames.
 
 Per case: frames the camera sent that the tracker never took (dropped on its input or a
 filter's before it), the tracker's capture-to-pose latency (p50, p99; goal p99 under two frame
-periods), the pose graph's accepted loops (when the graph has one), and the ATE of the
-realtime run against the lossless one (goal: within 10 %). And what explains the drops and the
+periods), the pose graph's corrections (loops accepted, kept, optimisations; realtime and
+lossless), and the ATE of the realtime run against the lossless one (goal: within 10 %). The
+camera runs in a process of its own in realtime runs, as a device's driver runs outside the
+pipeline's interpreter (`--camera inside|both` to compare). And what explains the drops and the
 latency: how long the source waited for the graph to settle its first frame (the warm-up,
 outside the clock), how far it fell behind its clock, the tracker's time per frame against the
 frame period, where the box filter's and the tracker's time per frame went (queued before the
@@ -12,7 +14,8 @@ node took it, on a core, waiting for a core, blocked: the GIL), the CPU time of 
 the machine's load average (a shared machine's drops are upper bounds).
 
     python -m bench.realtime [--graph graphs/default.yaml] [--deg 30] [--viewer]
-                             [--set tracker.type=model_tracker ...]
+                             [--set tracker.type=model_tracker ...] [--cases TEXT]
+                             [--camera apart|inside|both] [--variant LABEL:SETS] [--repeat N]
 """
 
 from __future__ import annotations
@@ -43,7 +46,20 @@ CASES: list[tuple[str, float, list[str]]] = [
     ("scenario 30 Hz", 30.0, ["camera.rate_hz=30"]),
     ("scenario-arc replay 15 Hz", 15.0, ARC),
     ("scenario-arc replay 30 Hz", 30.0, [*ARC, "camera.rate_hz=30"]),  # stamps rescaled
+    # a 30 deg arc closes no loop: a whole revolution in 36 s does (after --deg, so it wins)
+    (
+        "scenario revolution 15 Hz",
+        15.0,
+        ["camera.rate_hz=15", "camera.spin_rate_dps=10", "camera.duration_deg=360"],
+    ),
 ]
+
+
+# a real sensor's driver runs outside the interpreter: the simulated one gets a process of its
+# own, so that its renderer (Open3D's cast_rays holds the GIL: bench/gil.py) does not take the
+# pipeline's GIL; its frames cross in shared memory (runtime/shm.py)
+CAMERA_APART = ("camera apart", ["camera.process=sensor"])
+CAMERA_INSIDE = ("camera inside", [])
 
 
 def run(graph: Path, overrides: list[str], mode: str, out: Path) -> dict[str, Any]:
@@ -108,16 +124,23 @@ def tracker_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, An
         "ms",
         goal=f"< {2 * period_ms:.0f} ms (two frames)",
     )
-    for name, node in rt["nodes"].items():
-        loops = (node.get("summary") or {}).get("loops_accepted")
-        if loops is not None:
-            figure(f"{case}: {name} loops accepted", loops, "")
-            figure(f"{case}: {name} loops kept", node["summary"]["loops_kept"], "")
+    loop_figures(case, rt)
     a = rt["metrics"].get("headline", {}).get("ate_rmse_m")
     b = ll["metrics"].get("headline", {}).get("ate_rmse_m")
     if a is not None and b:
         figure(f"{case}: ATE realtime", a * 1000, "mm", ratio=b / a, peer="lossless")
         figure(f"{case}: ATE lossless", b * 1000, "mm", goal="realtime within 10 %")
+
+
+def loop_figures(case: str, run: dict[str, Any]) -> None:
+    """The pose graph's corrections: loops it accepted, kept (in the graph at the end) and
+    the optimisations that applied them."""
+    for name, node in run["nodes"].items():
+        summary = node.get("summary") or {}
+        if summary.get("loops_accepted") is not None:
+            figure(f"{case}: {name} loops accepted", summary["loops_accepted"], "")
+            figure(f"{case}: {name} loops kept", summary["loops_kept"], "")
+            figure(f"{case}: {name} optimisations", summary["optimisations"], "")
 
 
 def cause_figures(case: str, rate: float, rt: dict[str, Any]) -> None:
@@ -152,6 +175,45 @@ def latency_split(case: str, name: str, node: dict[str, Any]) -> None:
 
 
 def main() -> None:
+    args = parse_args()
+    cases = list(CASES)
+    if args.redkitchen.exists():  # real 640x480 frames at 30 Hz, where the shared data lies
+        path = args.redkitchen.resolve()
+        sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={path}"]
+        cases.append(("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range"]))
+    cases = [c for c in cases if not args.cases or args.cases in c[0]]
+    variants = chosen_variants(args)
+    with tempfile.TemporaryDirectory() as tmp:
+        graph = with_viewer(args.graph, Path(tmp)) if args.viewer else args.graph
+        for i, (case, rate, overrides) in enumerate(cases):
+            replay = "camera.type=tum_reader" in overrides
+            arc = without_gt_mesh(graph) if replay else [f"camera.duration_deg={args.deg}"]
+            sets = [*arc, *overrides, *args.set]
+            ll = run(graph, sets, "lossless", Path(tmp) / f"ll{i}")
+            # interleaved, so that each variant sees the same spread of the machine's load
+            for k in range(args.repeat):
+                for label, extra in variants:
+                    name = case if len(variants) == 1 else f"{case} [{label}]"
+                    rt = run(graph, [*sets, *extra], "realtime", Path(tmp) / f"rt{i}-{label}-{k}")
+                    tracker_figures(name, rate, rt, ll)
+                    cause_figures(name, rate, rt)
+            loop_figures(f"{case}, lossless", ll)
+
+
+def chosen_variants(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+    """The realtime runs of each case: (label, extra --set lines)."""
+    camera = {"apart": [CAMERA_APART], "inside": [CAMERA_INSIDE]}
+    camera["both"] = [CAMERA_APART, CAMERA_INSIDE]
+    variants = list(camera[args.camera])
+    for v in args.variant:
+        label, _, sets = v.partition(":")
+        if not label or not sets:
+            raise SystemExit(f"--variant {v!r}: give LABEL:NODE.PARAM=VALUE[,NODE.PARAM=VALUE...]")
+        variants.append((label, [*CAMERA_APART[1], *sets.split(",")]))
+    return variants
+
+
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -163,23 +225,22 @@ def main() -> None:
     )
     ap.add_argument("--cases", help="only the cases whose name contains this text")
     ap.add_argument("--redkitchen", type=Path, default=REDKITCHEN, help="its recording folder")
-    args = ap.parse_args()
-    cases = list(CASES)
-    if args.redkitchen.exists():  # real 640x480 frames at 30 Hz, where the shared data lies
-        path = args.redkitchen.resolve()
-        sets = ["camera.type=tum_reader", "camera.mode=virtual_camera", f"camera.path={path}"]
-        cases.append(("redkitchen-50 replay 30 Hz", 30.0, [*sets, "box.type=depth_range"]))
-    cases = [c for c in cases if not args.cases or args.cases in c[0]]
-    with tempfile.TemporaryDirectory() as tmp:
-        graph = with_viewer(args.graph, Path(tmp)) if args.viewer else args.graph
-        for i, (case, rate, overrides) in enumerate(cases):
-            replay = "camera.type=tum_reader" in overrides
-            arc = without_gt_mesh(graph) if replay else [f"camera.duration_deg={args.deg}"]
-            sets = [*arc, *overrides, *args.set]
-            rt = run(graph, sets, "realtime", Path(tmp) / f"rt{i}")
-            ll = run(graph, sets, "lossless", Path(tmp) / f"ll{i}")
-            tracker_figures(case, rate, rt, ll)
-            cause_figures(case, rate, rt)
+    ap.add_argument(
+        "--camera",
+        choices=("apart", "inside", "both"),
+        default="apart",
+        help="realtime runs with the camera in a process of its own (as a device's driver), "
+        "in the pipeline's, or both, interleaved",
+    )
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="LABEL:NODE.PARAM=VALUE[,...]",
+        help="one more realtime run per case (camera apart) with these --set lines",
+    )
+    ap.add_argument("--repeat", type=int, default=1, help="realtime runs per variant and case")
+    return ap.parse_args()
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ from rvdslam.runtime.exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_U
 from rvdslam.runtime.files import write_text_atomic
 from rvdslam.runtime.fingerprint import differences, fingerprint
 from rvdslam.runtime.graph import TELEMETRY, Graph, NodeSpec
-from rvdslam.runtime.lifecycle import NodeRunner, State
+from rvdslam.runtime.lifecycle import NodeRunner, State, settled
 from rvdslam.runtime.node import NodeContext, Source
 from rvdslam.runtime.progress import RunProgress
 
@@ -84,6 +84,8 @@ class Executor:
         self.child_groups = (
             sorted({n.process for n in in_scope if n.process}) if opts.process is None else []
         )
+        # the other processes of this machine, as `_process_label` names them
+        self.siblings = {self._label(n.process) for n in in_scope} - {self._process_label()}
         self.remote = [n.name for n in graph.nodes.values() if n not in self.local]
         self.runners: dict[str, NodeRunner] = {}
         self.failures: list[dict[str, Any]] = []  # {time, message}
@@ -102,8 +104,12 @@ class Executor:
         self.producers: dict[str, str] = {}  # remote node -> Zenoh id of its data session
         self._outages: dict[str, float] = {}  # node of another machine -> when it went away
 
+    def _label(self, process: str | None) -> str:
+        """`machine.process` of group `process` of this machine (None: the main process)."""
+        return f"{self.opts.machine or 'host'}.{process or 'main'}"
+
     def _process_label(self) -> str:
-        return f"{self.opts.machine or 'host'}.{self.opts.process or 'main'}"
+        return self._label(self.opts.process)
 
     def info(self) -> dict[str, Any]:
         """Who this process is, for `rvdslam ctl/status` and the other machines of the run."""
@@ -203,7 +209,7 @@ class Executor:
                 group,
                 outlets,
                 paced=paced,
-                prime_with=self.runners if paced else None,  # filled by the time it starts
+                prime_with=self._settled if paced else None,
                 on_exit=self._on_runner_exit,
             )
 
@@ -448,6 +454,34 @@ class Executor:
                     inlet.screen.expect(self.producers[node])
         return True
 
+    # --- priming ------------------------------------------------------------------------
+    def _settled(self) -> int | None:
+        """Messages the nodes of this machine's processes have handled in all, None while one
+        holds one: a paced source's clock starts once this is stable (`NodeRunner`). A source
+        in a `process:` group of its own would otherwise start its clock at once, and a slow
+        first call downstream (kernels loaded, first allocations) cost the messages behind
+        it. The others are asked over the control session; a frame in flight between two
+        processes is in no count, so with others the total must include the first frame."""
+        total = settled(self.runners.values())
+        if total is None or not self.siblings:
+            return total
+        heard: dict[str, int | None] = {}
+        for reply in self.ctl.get(keys.settled(self.opts.run_id), timeout=2.0):
+            if reply.ok is not None:
+                with contextlib.suppress(ValueError):
+                    heard[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_string())
+        wanted = [keys.settled(self.opts.run_id, p) for p in self.siblings]
+        parts = [heard.get(k) for k in wanted]
+        if None in parts:
+            return None
+        total += sum(n for n in parts if n is not None)
+        return total or None
+
+    def _answer_settled(self, query: zenoh.Query) -> None:
+        # on this process's own key: replies on one key are consolidated to the latest
+        key = keys.settled(self.opts.run_id, self._process_label())
+        query.reply(key, json.dumps(settled(self.runners.values())))
+
     # --- running ------------------------------------------------------------------------
     def _on_runner_exit(self, runner: NodeRunner) -> None:
         with self._changed:
@@ -558,6 +592,10 @@ class Executor:
                 return EXIT_USAGE
             server = control.ControlServer(  # before presence: peers ask it once they see us
                 self.ctl, self.opts.run_id, self.runners, self.info, self._process_label()
+            )
+            self._settled_q = self.ctl.declare_queryable(  # before presence, as the server
+                keys.settled(self.opts.run_id, self._process_label()),
+                zenoh.handlers.Callback(self._answer_settled, indirect=False),
             )
             self._declare_presence()
             telem = telemetry.Publisher(self.ctl, self.opts.run_id, self.runners)

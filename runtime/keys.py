@@ -72,6 +72,11 @@ def run_info(run: str, process: str = "*") -> str:
     return f"{ROOT}/{run}/@run/{process}"
 
 
+def settled(run: str, process: str = "*") -> str:
+    """Where a process answers how many messages its nodes have handled (a source's priming)."""
+    return f"{ROOT}/{run}/@settled/{process}"
+
+
 def parse(key: str) -> tuple[str, str, str]:
     """(run, node, port or @kind) of a data, ctl or status key."""
     parts = str(key).split("/")

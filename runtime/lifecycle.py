@@ -13,7 +13,7 @@ import threading
 import time
 import traceback
 from array import array
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -109,12 +109,13 @@ class NodeRunner:
         outlets: dict[str, Outlet],
         *,
         paced: bool = False,
-        prime_with: Mapping[str, NodeRunner] | None = None,
+        prime_with: Callable[[], int | None] | None = None,
         on_exit: Callable[[NodeRunner], None] = lambda r: None,
     ) -> None:
         self.name, self.node, self.inlets, self.outlets = name, node, inlets, outlets
         self.paced = paced
-        # a paced source's first message is handled by all of these before its clock starts
+        # a paced source's clock starts once this says its first message is handled (a total
+        # of messages handled, stable twice; None while some node still holds one: `settled`)
         self.prime_with = prime_with
         self.state = State.IDLE
         self.error: str | None = None
@@ -282,7 +283,7 @@ class NodeRunner:
         t0 = time.monotonic()
         last: int | None = None
         while not (self.stop_requested or self.abort_requested):
-            done = settled(self.prime_with.values())
+            done = self.prime_with()
             if done is not None and done == last:  # twice, with nothing handled in between
                 break
             last = done

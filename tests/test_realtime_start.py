@@ -7,6 +7,8 @@ import json
 import time
 from pathlib import Path
 
+import pytest
+
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime.node import Emitted, Params, Sink
 from tests.conftest import read_summary, rvdslam, write_graph
@@ -38,22 +40,27 @@ class SlowFirstSink(Sink):
 FRAMES = 8
 
 
-def graph(mode: str) -> str:
+def graph(mode: str, cam_process: str = "") -> str:
     # 5 Hz: behind a 1.5 s first call an unprimed realtime link would drop frames 1 to 6
+    where = f", process: {cam_process}" if cam_process else ""
     return f"""\
 name: prime-{mode}
 mode: {mode}
 nodes:
   cam: {{type: "tests.nodes:FrameSource", params: {{count: {FRAMES}, rate_hz: 5,
-         width: 64, height: 48}}}}
+         width: 64, height: 48}}{where}}}
   relay: {{type: "tests.nodes:Relay", inputs: {{frames: cam/frames}}}}
   sink: {{type: "tests.test_realtime_start:SlowFirstSink", inputs: {{frames: relay/frames}}}}
 """
 
 
-def test_slow_first_call_two_hops_down_costs_no_frame(tmp_path: Path) -> None:
+@pytest.mark.parametrize("cam_process", ["", "sensor"], ids=["one process", "camera apart"])
+def test_slow_first_call_two_hops_down_costs_no_frame(tmp_path: Path, cam_process: str) -> None:
+    """Also with the camera in a process of its own (as bench/realtime runs it): it asks the
+    main process whether the first frame has been handled."""
     out = tmp_path / "run"
-    res = rvdslam("run", str(write_graph(tmp_path, graph("realtime"))), "--out", str(out))
+    g = graph("realtime", cam_process)
+    res = rvdslam("run", str(write_graph(tmp_path, g)), "--out", str(out))
     assert res.returncode == 0, res.stderr
     seen = json.loads((out / "seen.json").read_text())
     s = read_summary(out)
