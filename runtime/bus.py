@@ -187,13 +187,17 @@ class Outlet:
         """The shared-memory readers of this process's inlets: they get the message itself."""
         return frozenset(i.reader.name for i in LOCAL.inlets(self.key) if i.reader)
 
+    def lend(self, **arrays: tuple[tuple[int, ...], Any]) -> dict[str, np.ndarray] | None:
+        """Arrays (name=(shape, dtype)) for the next message, to fill and then `send`, in a
+        slot of shared memory - so the send copies nothing - when a consumer of another
+        process of this host reads them there and a slot is free; else None."""
+        if self.slots is None or self.compression != NONE or not self._matching:
+            return None
+        return self.slots.loan(arrays, skip=self._local_readers())
+
     def loan(self, **arrays: tuple[tuple[int, ...], Any]) -> dict[str, np.ndarray]:
-        """Arrays (name=(shape, dtype)) for the next message, to fill and then `send`: in a
-        slot of shared memory when a consumer of another process of this host reads them
-        there, so the send copies nothing; plain (uninitialised) arrays otherwise."""
-        lent = None
-        if self.slots is not None and self.compression == NONE and self._matching:
-            lent = self.slots.loan(arrays, skip=self._local_readers())
+        """`lend`, or plain (uninitialised) arrays when nothing is lent."""
+        lent = self.lend(**arrays)
         return lent or {k: np.empty(shape, dtype) for k, (shape, dtype) in arrays.items()}
 
     def publish(self, msg: Message, meta: dict[str, Any]) -> None:

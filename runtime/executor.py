@@ -194,7 +194,7 @@ class Executor:
                 )
                 for port in spec.cls.outputs
             }
-            ctx.lender = lambda port, arrays, outlets=outlets: outlets[port].loan(**arrays)
+            ctx.lender = lambda port, arrays, outlets=outlets: outlets[port].lend(**arrays)
             for port, outlet in outlets.items():
                 if self._may_go_down(spec.name, port):
                     outlet.backlog = Backlog(outlet.publish, outlet.matched)

@@ -393,5 +393,7 @@ class NodeRunner:
             **({"primed_s": c.primed_s} if c.primed_s is not None else {}),
             **({"behind_max_s": round(c.behind_max_s, 3)} if self.paced else {}),
             "links": links,
+            # per output: messages that went in shared memory, loaned, inline (`runtime.shm`)
+            "shm_out": {p: dict(o.slots.stats) for p, o in self.outlets.items() if o.slots},
             "error": self.error.strip().splitlines()[-1] if self.error else None,
         }

@@ -48,18 +48,32 @@ class NodeContext:
     graph_dir: Path | None = None  # the graph file's folder (None: a node built in code)
     # the outputs some node of the graph reads (None: not known, as for a node built in code)
     read_outputs: frozenset[str] | None = None
-    # lends the arrays of a message to emit (`Outlet.loan`); set by the runtime
-    lender: Callable[[str, dict[str, Any]], dict[str, Any]] | None = None
+    # lends the arrays of a message to emit, or None (`Outlet.lend`); set by the runtime
+    lender: Callable[[str, dict[str, Any]], dict[str, Any] | None] | None = None
 
     def loan(self, port: str, **arrays: tuple[tuple[int, ...], Any]) -> dict[str, Any]:
         """Arrays (name=(shape, dtype)) to fill for the next message on output `port`: in
         shared memory when it goes to another process of this host, so sending it copies
         nothing; plain uninitialised arrays otherwise (a node built in code)."""
-        if self.lender is not None:
-            return self.lender(port, arrays)
+        lent = self.lender(port, arrays) if self.lender is not None else None
+        if lent is not None:
+            return lent
         import numpy as np
 
         return {k: np.empty(shape, dtype) for k, (shape, dtype) in arrays.items()}
+
+    def in_loan(self, port: str, **arrays: Any) -> dict[str, Any]:
+        """`arrays` (name=array or None) for a message on `port`, copied into a loan when one
+        is lent (then the copy is made here, before a paced source's wait, not in the send),
+        else themselves."""
+        given = {k: v for k, v in arrays.items() if v is not None}
+        specs = {k: (v.shape, v.dtype) for k, v in given.items()}
+        lent = self.lender(port, specs) if self.lender is not None and given else None
+        if lent is None:
+            return arrays
+        for k, v in given.items():
+            lent[k][...] = v
+        return {**arrays, **lent}
 
     def is_read(self, port: str) -> bool:
         """Whether output `port` has a reader, so a node may skip costly work nobody receives."""

@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -251,6 +252,35 @@ def test_no_segment_outlives_a_run(tmp_path: Path, end: str) -> None:
     link = read_summary(out)["nodes"]["sink"]["links"]["frames"]
     assert link["shm_in_place"] > 0  # the frames did travel in shared memory
     assert _leaked(t0) == []
+
+
+def test_real_frames_read_into_loans_arrive_unchanged(tmp_path: Path, redkitchen: Path) -> None:
+    out = tmp_path / "run"
+    g = write_graph(
+        tmp_path,
+        f"""\
+name: shm-loan
+nodes:
+  cam: {{type: tum_reader, process: reader, params: {{path: '{redkitchen}', stop: 8}}}}
+  rec: {{type: recorder, inputs: {{frames: cam/frames}}}}
+""",
+    )
+    res = rvdslam("run", str(g), "--out", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    nodes = read_summary(out)["nodes"]
+    sent = nodes["cam"]["shm_out"]["frames"]
+    assert sent["loaned"] == sent["in_slots"] == 8  # the reader decoded into lent slots
+    link = nodes["rec"]["links"]["frames"]
+    assert link["shm_in_place"] >= 1 and link["shm_in_place"] + link["shm_copied"] == 8
+    for kind in ("depth", "rgb"):
+        names = [
+            ln.split()[1]
+            for ln in (out / "recording" / f"{kind}.txt").read_text().splitlines()[-8:]
+        ]
+        for name in names:
+            a = cv2.imread(str(out / "recording" / name), cv2.IMREAD_UNCHANGED)
+            b = cv2.imread(str(redkitchen / name), cv2.IMREAD_UNCHANGED)
+            assert a is not None and np.array_equal(a, b), name
 
 
 def test_shared_memory_false_sends_bytes_between_processes(tmp_path: Path) -> None:

@@ -215,11 +215,11 @@ class Scenario(Source):
         """Render frame `i` (any order; the same frame for the same seed)."""
         p = self.params
         out = self.renderer.render(self.target_pose(i), index=i, labels=labels)
+        images = self.ctx.in_loan("frames", depth=out.depth, color=out.color)  # sent, no copy
         frame = RGBDFrame(
             seq=i,
             stamp=i / p.rate_hz,
-            depth=out.depth,
-            color=out.color,
+            **images,
             depth_scale=p.depth_scale,
             fx=p.fx,
             fy=p.fy,

@@ -317,11 +317,11 @@ class TumReader(Source):
         depth = self._imread(self.depth_index, d, depth=True)
         color = self._imread(self.rgb_index, c, depth=False) if c >= 0 else None
         fx, fy, cx, cy = self.K
+        images = self.ctx.in_loan("frames", depth=depth, color=color)  # sent with no copy
         return RGBDFrame(
             seq=n,
             stamp=self.stamp(d),
-            depth=depth,
-            color=color,
+            **images,
             depth_scale=self.depth_scale,
             fx=float(fx),
             fy=float(fy),
