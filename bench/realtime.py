@@ -4,12 +4,16 @@ same pipeline run losslessly on the same frames.
 Per case: frames the camera sent that the tracker never took (dropped on its input or a
 filter's before it), the tracker's capture-to-pose latency (p50, p99; goal p99 under two frame
 periods), the pose graph's corrections (loops accepted, kept, optimisations; realtime and
-lossless), and the ATE of the realtime run against the lossless one (goal: within 10 %). The
-camera runs in a process of its own in realtime runs, as a device's driver runs outside the
-pipeline's interpreter (`--camera inside|both` to compare). And what explains the drops and the
-latency: how long the source waited for the graph to settle its first frame (the warm-up,
-outside the clock), how far it fell behind its clock, the tracker's time per frame against the
-frame period, where the box filter's and the tracker's time per frame went (queued before the
+lossless), and the ATE of the realtime run against the lossless one (goal: within 10 %). Each
+case runs realtime twice, interleaved: the camera in a process of its own (as a device's driver
+runs outside the pipeline's interpreter: the scenario's renderer then takes no GIL from the
+tracker, its frames cross in shared memory) and in the pipeline's process (`--camera apart`
+or `inside` for one of them). At load 15-36 on the 2 cores the camera apart dropped more in
+every case (README, "Real time, the default graph"): a quiet machine decides.
+
+And what explains the drops and the latency: how long the source waited for the graph to
+settle its first frame (the warm-up, outside the clock), how far it fell behind its clock (a
+camera that runs late hides drops), the tracker's time per frame against the frame period, where the box filter's and the tracker's time per frame went (queued before the
 node took it, on a core, waiting for a core, blocked: the GIL), the CPU time of the run and
 the machine's load average (a shared machine's drops are upper bounds).
 
@@ -55,9 +59,9 @@ CASES: list[tuple[str, float, list[str]]] = [
 ]
 
 
-# a real sensor's driver runs outside the interpreter: the simulated one gets a process of its
-# own, so that its renderer (Open3D's cast_rays holds the GIL: bench/gil.py) does not take the
-# pipeline's GIL; its frames cross in shared memory (runtime/shm.py)
+# a real sensor's driver runs outside the interpreter: the simulated one in a process of its
+# own takes none of the pipeline's GIL (Open3D's cast_rays holds it: bench/gil.py); its frames
+# cross in shared memory (runtime/shm.py)
 CAMERA_APART = ("camera apart", ["camera.process=sensor"])
 CAMERA_INSIDE = ("camera inside", [])
 
@@ -228,9 +232,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument(
         "--camera",
         choices=("apart", "inside", "both"),
-        default="apart",
+        default="both",
         help="realtime runs with the camera in a process of its own (as a device's driver), "
-        "in the pipeline's, or both, interleaved",
+        "in the pipeline's, or both, interleaved (default)",
     )
     ap.add_argument(
         "--variant",
