@@ -31,7 +31,7 @@ import zenoh
 from bench.figures import REPO, figure
 from rvdslam.nodes.lib.messages import RGBDFrame
 from rvdslam.runtime import keys
-from rvdslam.runtime.bus import Inlet, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.screen import ANY
 
 MB = 2**20
@@ -41,8 +41,8 @@ import json, resource, sys, time, numpy as np, zenoh
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
-# rvdslam (the source fills a loaned slot) | copy (send copies the frame into a slot) |
-# bytes (rvdslam without shared memory slots) | raw
+# rvdslam (the source fills a loaned slot) | callback (the same, the consumer's Zenoh callback
+# hands it to its thread) | copy (send copies the frame into a slot) | bytes (no slots) | raw
 payload = sys.argv[5]
 s = open_session([], [endpoint], slots=payload != "bytes")
 out = Outlet(s, key)
@@ -57,7 +57,7 @@ cpu = time.process_time()
 for i in range(n):
     if payload == "raw":
         pub.put(raw, attachment=json.dumps([i, time.time()]).encode())
-    elif payload == "rvdslam":  # as a camera driver would: the frame is made in the loan
+    elif payload in ("rvdslam", "callback"):  # as a camera driver: the frame made in the loan
         a = out.loan(depth=((424, 512), np.uint16), color=((424, 512, 3), np.uint8))
         a["depth"][:], a["color"][:] = 1, 1
         out.send(RGBDFrame(seq=i, depth=a.pop("depth"), color=a.pop("color")), time.time())
@@ -82,25 +82,24 @@ def frame() -> RGBDFrame:
     return RGBDFrame(depth=np.ones((H, W), np.uint16), color=np.ones((H, W, 3), np.uint8))
 
 
-def receive_all(
-    inlet: Inlet, group_wake: threading.Condition, delay: float = 0.0
-) -> tuple[list[float], list[int], float]:
-    """Latencies (receive - send) and sequence numbers of everything until end of stream."""
+def receive_all(group: InletGroup, delay: float = 0.0) -> tuple[list[float], list[int], float]:
+    """Latencies (receive - send) and sequence numbers of everything until end of stream, taken
+    as a node's thread takes them (`InletGroup.next`)."""
     lat: list[float] = []
     seqs: list[int] = []
     t0 = t1 = None
     while True:
-        with group_wake:
-            item = inlet.pop()
-            if item is None:
-                if inlet.eos:
-                    break
-                group_wake.wait(0.5)
-                continue
+        taken = group.next(0.5)
+        if taken is None:
+            if group.all_drained:
+                break
+            continue
+        item = taken[1]
         now = time.time()
         t0, t1 = t0 or now, now
         lat.append(now - item.meta["sent"])
         seqs.append(item.msg.seq)
+        del item, taken  # a node lets go of its message: the slot goes back
         if delay:
             time.sleep(delay)
     return lat, seqs, (t1 - t0) if t0 else 0.0
@@ -127,15 +126,16 @@ def hop(
     cross_process: bool, n: int, period: float, delay: float = 0.0, payload: str = "rvdslam"
 ) -> dict:
     """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless);
-    across processes `payload` "rvdslam" has the source fill loaned slots, "copy" has `send`
+    across processes `payload` "rvdslam" has the source fill loaned slots ("callback": and the
+    consumer's Zenoh callback hand them to its thread, not a direct inlet), "copy" has `send`
     copy the frame into a slot, "raw" is bare Zenoh instead of the runtime's outlet/inlet,
     "bytes" the runtime without its shared-memory slots."""
     key = keys.data("bench", "pub", f"frames{int(cross_process)}{period}{delay}{payload}")
     if cross_process:
         return _hop_remote(key, n, period, delay, payload)
-    wake = threading.Condition()
     session = open_session([], [])
-    inlet = Inlet(session, key, "lossless", 4, wake)
+    group = InletGroup()
+    inlet = group.inlets["frames"] = Inlet(session, key, "lossless", 4, group.wake)
     out = Outlet(session, key)
     f = frame()
 
@@ -148,7 +148,7 @@ def hop(
 
     t = threading.Thread(target=send)
     t.start()
-    lat, seqs, span = receive_all(inlet, wake, delay)
+    lat, seqs, span = receive_all(group, delay)
     t.join()
     inlet.close()
     session.close()
@@ -157,14 +157,16 @@ def hop(
 
 def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> dict:
     """The publisher in a process of its own; CPU time of both while streaming."""
-    wake = threading.Condition()
     ep = free_tcp_endpoint()
     session = open_session([ep], [], slots=payload != "bytes")
+    group = InletGroup()
     if payload == "raw":
         sub, done, lat, seqs = raw_receive(session, key)
-    else:
-        inlet = Inlet(session, key, "lossless", 4, wake)
+    else:  # as the executor makes the only input of a node fed from another process
+        direct = payload != "callback"
+        inlet = Inlet(session, key, "lossless", 4, group.wake, direct=direct)
         inlet.screen.expect(ANY)  # the publisher is a bare script, not a run's process
+        group.inlets["frames"] = inlet
     args = [ep, key, str(n), str(period), payload]
     pub = subprocess.Popen(
         [sys.executable, "-c", PUBLISHER, *args], cwd=REPO, stdout=subprocess.PIPE, text=True
@@ -179,7 +181,7 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
         sub.undeclare()
         span = float("nan")
     else:
-        lat, seqs, span = receive_all(inlet, wake, delay)
+        lat, seqs, span = receive_all(group, delay)
         inlet.close()
     cpu = time.process_time() - cpu
     stop.set()
@@ -225,10 +227,11 @@ def compare(n: int, warmup: int = 10) -> None:
     figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
     figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
     figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
-    ours, copied, old, floor, peer = _paced(n, warmup)
+    ours, handed, copied, old, floor, peer = _paced(n, warmup)
     for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
         a, b = np.percentile(ours["lat"], q), np.percentile(peer["lat"], q)
         figure(f"hop 1,085,440 B at 30 Hz, 2 processes, p{q}", a, "ms", b / a, "dora-rs", goal)
+        figure(f"  rvdslam, callback + hand-off, p{q}", np.percentile(handed["lat"], q), "ms")
         figure(f"  rvdslam, send copies into a slot, p{q}", np.percentile(copied["lat"], q), "ms")
         figure(f"  rvdslam without shm slots (bytes), p{q}", np.percentile(old["lat"], q), "ms")
         figure(f"  raw Zenoh, same frames and rate, p{q}", np.percentile(floor["lat"], q), "ms")
@@ -238,6 +241,7 @@ def compare(n: int, warmup: int = 10) -> None:
     )
     for name, res in (
         ("rvdslam", ours),
+        ("rvdslam callback", handed),
         ("rvdslam copy", copied),
         ("rvdslam bytes", old),
         ("raw Zenoh", floor),
@@ -254,12 +258,13 @@ def compare(n: int, warmup: int = 10) -> None:
 
 
 def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
-    """30 Hz hops of rvdslam (loaned slots, copied slots, bytes), raw Zenoh and dora-rs,
+    """30 Hz hops of rvdslam (loaned slots read from Zenoh's FIFO or handed over by its
+    callback, copied slots, bytes), raw Zenoh and dora-rs,
     interleaved over `rounds` so that a
     change of load hits them all; latencies in ms after each run's warm-up, pooled."""
     from bench import dora_peer
 
-    runs = ("rvdslam", "copy", "bytes", "raw", "dora")
+    runs = ("rvdslam", "callback", "copy", "bytes", "raw", "dora")
     pooled: dict[str, dict] = {r: {"lat": [], "cpu": 0.0, "frames": 0, "in_slots": 0} for r in runs}
     for _ in range(rounds):
         for r in runs:

@@ -242,6 +242,9 @@ class InletStats:
     emitted: int = 0  # what the producer says it sent (from sequence numbers / EOS)
 
 
+POKE = b"poke"  # the attachment of an empty sample that wakes a direct inlet's reader
+
+
 class Inlet:
     """Subscribes to one producer port for one input of a node.
 
@@ -249,6 +252,12 @@ class Inlet:
     which back-pressures the producer. realtime, keep_last: only the newest `queue` are kept;
     every overwritten one is counted in `stats.dropped`. Remote samples pass `screen` first
     (producer, type, sequence): what fails is counted there, never delivered.
+
+    `direct` (a lossless input fed from another process, the only input of its node): the
+    samples wait in Zenoh's own bounded FIFO, which blocks Zenoh's thread when full as the
+    callback does, and the node's thread takes them from it (`wait`): no Python callback in
+    Zenoh's thread and no hand-off between threads. Its session wakes that thread with an
+    empty sample of its own (`poke`) when a command or a vanished producer needs it.
     """
 
     def __init__(
@@ -261,6 +270,7 @@ class Inlet:
         *,
         ends_stream: bool = True,
         accepts: type[Message] | None = None,
+        direct: bool = False,
     ) -> None:
         self.key, self.mode, self.capacity = key, mode, max(1, queue)
         self.ends_stream = ends_stream  # False: an auxiliary feed that never ends (telemetry)
@@ -270,32 +280,50 @@ class Inlet:
         self._items: deque[Delivery] = deque()
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
-        self._sub = None
+        self._sub: Any = None
+        self._session = session
+        self.direct = direct and mode == "lossless" and session is not None
+        self._in_recv = False  # the node's thread is blocked in Zenoh's FIFO (direct)
+        self._recv_lock = threading.Lock()  # no call into the subscriber races its undeclare
         self.reader: SlotReader | None = None
-        if session is not None:  # None: fed by its owner through `deliver` only
+        if self.direct:  # its own session's pokes must reach it: origin any
+            # one sample in Zenoh's FIFO, the rest in the queue (`_drain`): queue + 1 held, as
+            # with the callback, which holds one more while it waits for room
+            self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(1))
+        elif session is not None:  # None: fed by its owner through `deliver` only
             self._sub = session.declare_subscriber(
                 key,
                 zenoh.handlers.Callback(self._on_sample, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE,
             )
+        if session is not None:
             if uses_shm(session):  # announced after subscribing: it then sees every descriptor
                 self.reader = SlotReader(session, key)
                 self.screen.body_of = self.reader.body
             LOCAL.add(self)
 
     # --- producers' threads (Zenoh's receiving thread for remote ones) -----------------
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _accept(self, sample: zenoh.Sample) -> Delivery | None:
+        """The message of a remote sample that passes the screen; an end of stream ends the
+        input, a poke is nothing."""
+        if sample.attachment is not None and sample.attachment.to_bytes() == POKE:
+            return None
         taken = self.screen.check(sample)
         if taken is None:
-            return
+            return None
         msg, header = taken
         raw = header.get("meta")
         meta: dict[str, Any] = raw if isinstance(raw, dict) else {}
         if msg is None:
             count = meta.get("count")
             self.deliver_eos(count if isinstance(count, int) else 0)
-            return
-        self.deliver(msg, meta)
+            return None
+        return Delivery(msg, meta)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        item = self._accept(sample)
+        if item is not None:
+            self.deliver(item.msg, item.meta)
 
     def deliver(self, msg: Message, meta: dict[str, Any]) -> None:
         """Queue one message; in lossless mode wait while the queue is full."""
@@ -326,12 +354,67 @@ class Inlet:
 
     # --- the node's thread (call with the shared condition held) ------------------------
     def pop(self) -> Delivery | None:
+        if self.direct:
+            self._drain()
         if not self._items:
             return None
         item = self._items.popleft()
         self.stats.received += 1
         self._wake.notify_all()
         return item
+
+    def wait(self) -> Delivery | None:
+        """The next message of a direct inlet (call without the shared condition held): what
+        was drained from Zenoh's FIFO, else blocking in it; None after an end of stream, a
+        poke, or `close`."""
+        with self._wake:
+            if self._items or self._closed or self.eos:
+                return None if self._closed else self.pop()
+        with self._recv_lock:
+            if self._closed:
+                return None
+            self._in_recv = True
+        try:
+            sample = self._sub.recv()
+        except (zenoh.ZError, RuntimeError):
+            return None
+        finally:
+            self._in_recv = False
+        item = self._accept(sample)
+        if item is not None:
+            self.stats.emitted = max(self.stats.emitted, int(item.meta.get("lseq", 0)) + 1)
+            self.stats.received += 1
+        self._drain()
+        return item
+
+    def _drain(self) -> None:
+        """Move what waits in Zenoh's FIFO (one sample) into the queue, up to its capacity: the
+        queue and its depth are then as with a callback, and Zenoh's thread goes on."""
+        with self._wake, self._recv_lock:
+            while len(self._items) < self.capacity and not self._closed:
+                sample = self._sub.try_recv()
+                if sample is None:
+                    return
+                item = self._accept(sample)
+                if item is not None:
+                    lseq = int(item.meta.get("lseq", 0))
+                    self.stats.emitted = max(self.stats.emitted, lseq + 1)
+                    self._items.append(item)
+
+    def poke(self) -> None:
+        """Wake the node's thread if it is blocked in Zenoh's FIFO (direct inlets), from a
+        thread of its own: a put into a full FIFO would wait for the node."""
+        if self.direct and self._in_recv and not self._closed:
+            self._poke_soon()
+
+    def _poke_soon(self) -> None:
+        threading.Thread(target=self._put_poke, name="poke", daemon=True).start()
+
+    def _put_poke(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._session.put(
+                self.key, b"", attachment=POKE, allowed_destination=zenoh.Locality.SESSION_LOCAL
+            )
 
     @property
     def depth(self) -> int:
@@ -349,7 +432,14 @@ class Inlet:
             self._items.clear()
             self._wake.notify_all()
         if self._sub is not None:
-            with contextlib.suppress(zenoh.ZError):
+            with self._recv_lock:
+                waiting = self._in_recv
+            if waiting:  # out of Zenoh's FIFO first: it cannot be undeclared under a reader
+                self._poke_soon()
+                deadline = time.monotonic() + 1.0
+                while self._in_recv and time.monotonic() < deadline:
+                    time.sleep(0.001)
+            with contextlib.suppress(zenoh.ZError, RuntimeError):
                 self._sub.undeclare()
         if self.reader is not None:
             self.reader.close()
@@ -363,7 +453,13 @@ class InletGroup:
     inlets: dict[str, Inlet] = field(default_factory=dict)
 
     def next(self, timeout: float) -> tuple[str, Delivery] | None:
-        """The oldest waiting message of any input (by capture time), or None on timeout."""
+        """The oldest waiting message of any input (by capture time), or None on timeout (a
+        direct inlet, the only one, waits until a message, a poke or its end)."""
+        if len(self.inlets) == 1:
+            port, inlet = next(iter(self.inlets.items()))
+            if inlet.direct:
+                item = inlet.wait()
+                return None if item is None else (port, item)
         deadline = time.monotonic() + timeout
         with self.wake:
             while True:
@@ -381,6 +477,13 @@ class InletGroup:
     @property
     def all_drained(self) -> bool:
         return all(i.drained for i in self.inlets.values() if i.ends_stream)
+
+    def poke(self) -> None:
+        """Wake the node's thread, wherever it waits for a message (call without `wake` held)."""
+        with self.wake:
+            self.wake.notify_all()
+        for inlet in self.inlets.values():
+            inlet.poke()
 
     def close(self) -> None:
         for inlet in self.inlets.values():

@@ -181,6 +181,8 @@ class Executor:
                         i.queue,
                         group.wake,
                         accepts=accepts if isinstance(accepts, type) else None,
+                        # the node's thread reads Zenoh's queue itself (lossless only)
+                        direct=len(spec.inputs) == 1 and i.source_node in self.remote,
                     )
                     if i.source_node not in self.remote:  # local: every remote sample is forged
                         inlet.screen.expect(None)
@@ -328,7 +330,7 @@ class Executor:
                 for inlet in r.inlets.inlets.values():
                     if inlet.key.startswith(keys.node_prefix(self.opts.run_id, node)):
                         inlet.eos = True
-                r.inlets.wake.notify_all()
+            r.inlets.poke()
 
     def _spawn_children(self) -> None:
         graph_file = self.opts.out_dir / "graph.yaml"

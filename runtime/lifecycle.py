@@ -158,13 +158,16 @@ class NodeRunner:
                 self.stop_requested = True
                 self._started.set()
             self._lock.notify_all()
-            return self.state.value
+            state = self.state.value
+        self.inlets.poke()  # a node waiting for a message sees the command now
+        return state
 
     def call_between(self, fn: Callable[[], None]) -> None:
         """Have the node's thread run `fn` between two messages (a live param change)."""
         with self._lock:
             self._calls.append(fn)
             self._lock.notify_all()
+        self.inlets.poke()
 
     def wait_applied(self, timeout: float) -> bool:
         """Wait until queued commands (reset, calls) have been applied by the node's thread."""

@@ -4,10 +4,16 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import pytest
 
+from rvdslam.nodes.lib.messages import Pose
+from rvdslam.runtime import keys
+from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.screen import ANY
 from tests.conftest import read_summary, rvdslam, write_graph
 
 FRAMES = 2000
@@ -67,3 +73,51 @@ def test_realtime_counts_every_drop_and_keeps_newest(tmp_path: Path, split: bool
     assert s["nodes"]["sink"]["drops"] == link["dropped"]
     if split:
         assert link["shm_in_place"] + link["shm_copied"] >= link["received"] // 2, link
+
+
+def test_a_direct_inlet_wakes_for_a_poke_and_never_holds_a_stopped_consumer() -> None:
+    # the only input of a node fed from another process: its thread blocks in Zenoh's FIFO
+    ep = free_tcp_endpoint()
+    consumer, producer = open_session([ep], [], slots=False), open_session([], [ep], slots=False)
+    key = keys.data("direct-unit", "cam", "frames")
+    group = InletGroup()
+    inlet = group.inlets["frames"] = Inlet(consumer, key, "lossless", 2, group.wake, direct=True)
+    inlet.screen.expect(ANY)
+    out = Outlet(producer, key)
+    sent = threading.Event()
+    try:
+        _until(out.matched)
+        taken: list = []
+        waiter = threading.Thread(target=lambda: taken.append(group.next(0.1)))
+        waiter.start()
+        _until(lambda: inlet._in_recv)
+        group.poke()  # a command for the node: it wakes with no message
+        waiter.join(10)
+        assert not waiter.is_alive() and taken == [None] and inlet.screen.total == 0
+        out.send(Pose(seq=0), time.time())
+        assert group.next(0.1)[1].msg.seq == 0
+
+        def flood() -> None:  # far more than the FIFO and the socket hold
+            for i in range(1, 5000):
+                out.send(Pose(seq=i), time.time())
+            sent.set()
+
+        threading.Thread(target=flood, daemon=True).start()
+        time.sleep(1.0)
+        stalled = out.sent
+        time.sleep(0.5)
+        assert out.sent == stalled < 5000  # back-pressure: the producer waits for us
+        inlet.close()  # the consumer stops: its producer must go on
+        assert sent.wait(20)
+    finally:
+        inlet.close()
+        out.close()
+        consumer.close()
+        producer.close()
+
+
+def _until(predicate, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
