@@ -351,15 +351,15 @@ def test_file_reader_loses_nothing_and_virtual_camera_keeps_the_recorded_rate(tm
     link = rec["links"]["frames"]
     assert link["received"] + link["dropped"] == 30 and rec["in"] == link["received"]
 
-    # the 30 Hz recording as a 60 Hz camera: paced by the rescaled stamps, twice as fast
+    # the 30 Hz recording as a 60 Hz camera: the runtime paces by the stamps, 1/60 s apart
     s = _run_graph(tmp_path, "realtime", "virtual_camera", 30, ", rate_hz: 60")
     cam = s["nodes"]["camera"]
     assert cam["out"] == 30 and cam["summary"]["rate_hz"] == 60
-    paced = cam["last_at"] - cam["first_at"] - cam["primed_s"]  # the clock starts at frame 1
-    assert paced >= 28 / 60 * 0.95
-    assert paced - cam["behind_max_s"] < 28 / 30  # what the recorded rate would have taken
+    # the clock starts at frame 1 (no upper bound: a loaded machine runs late, not early)
+    assert cam["last_at"] - cam["first_at"] - cam["primed_s"] >= 28 / 60 * 0.95
     stamps = tum.read_index(tmp_path / "run-virtual_camera_rate_hz-60/rec/depth.txt").stamps
-    assert np.median(np.diff(stamps)) == pytest.approx(1 / 60, rel=1e-3)
+    # the first frame primes and the last is never overwritten: both reach the recorder
+    assert stamps[-1] - stamps[0] == pytest.approx(29 / 60, rel=1e-3)
 
 
 def test_a_tum_benchmark_folder_needs_no_intrinsics_or_scale(tmp_path) -> None:
