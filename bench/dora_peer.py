@@ -16,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 
 from bench.figures import REPO
@@ -25,16 +26,18 @@ DORA_VERSION = "1.1.0"
 FRAME_BYTES = 424 * 512 * 2 + 424 * 512 * 3  # depth uint16 + colour RGB: 1,085,440
 
 SOURCE = r"""
-import sys, time, numpy as np, pyarrow as pa
+import json, sys, time, numpy as np, pyarrow as pa
 from dora import Node
-n, period = int(sys.argv[1]), float(sys.argv[2])
+n, period, out = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3]
 node = Node()
 frame = np.ones(FRAME_BYTES, np.uint8)
 time.sleep(1.0)  # let the sink subscribe
+cpu = time.process_time()
 for i in range(n):
     node.send_output("frame", pa.array(frame), {"seq": i, "sent": time.time()})
     if period:
         time.sleep(period)
+json.dump({"cpu_s": time.process_time() - cpu}, open(out, "w"))
 """.replace("FRAME_BYTES", str(FRAME_BYTES))
 
 SINK = r"""
@@ -42,10 +45,11 @@ import json, resource, sys, time
 from dora import Node
 out, delay = sys.argv[1], float(sys.argv[2])
 lat, seqs, sizes = [], [], set()
-t0 = t1 = None
+t0 = t1 = cpu0 = None
 for ev in Node():
     if ev["type"] == "INPUT":
         now = time.time()
+        cpu0 = cpu0 or time.process_time()
         t0 = t0 or now
         t1 = now
         lat.append(now - ev["metadata"]["sent"])
@@ -56,6 +60,7 @@ for ev in Node():
     elif ev["type"] == "STOP":
         break
 json.dump({"lat": lat, "seqs": seqs, "span": (t1 - t0) if t0 else 0.0, "sizes": sorted(sizes),
+           "t0": t0, "t1": t1, "cpu_s": time.process_time() - (cpu0 or 0.0),
            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}, open(out, "w"))
 """
 
@@ -63,7 +68,7 @@ FLOW = """\
 nodes:
   - id: source
     path: source.py
-    args: "{n} {period}"
+    args: "{n} {period} {source_out}"
     outputs: [frame]
   - id: sink
     path: sink.py
@@ -89,29 +94,45 @@ def ensure_dora() -> Path:
     return dora
 
 
-def _peak_rss_mb(proc: psutil.Process, stop: threading.Event, peak: dict[str, float]) -> None:
-    """Poll the peak RSS of `dora run` and its daemon threads (the sink reports its own)."""
+def _peak_rss_mb(
+    proc: psutil.Process, stop: threading.Event, peak: dict[str, float], cpu: list
+) -> None:
+    """Poll the peak RSS of `dora run` and its daemon threads (the sink reports its own), and
+    its CPU time as (wall time, CPU s) samples."""
     while not stop.is_set():
         try:
             peak["daemon"] = max(peak.get("daemon", 0.0), proc.memory_info().rss / 2**20)
+            times = proc.cpu_times()
         except psutil.Error:
             return
+        cpu.append((time.time(), times.user + times.system))
         time.sleep(0.05)
+
+
+def _cpu_between(samples: list, t0: float, t1: float) -> float:
+    """CPU seconds of the daemon between wall times t0 and t1, from its samples."""
+    if not samples or t0 is None or t1 is None:
+        return float("nan")
+    wall, cpu = np.array(samples).T
+    return float(np.interp(t1, wall, cpu) - np.interp(t0, wall, cpu))
 
 
 def run(n: int, period: float, delay: float = 0.0, queue: int = 10) -> dict:
     """One dataflow: `n` frames at `period` s into a sink that sleeps `delay` s per frame.
 
     Returns the sink's latencies, sequence numbers and span, its peak RSS and the peak RSS
-    of the `dora run` process (daemon and coordinator in one) in MB.
+    of the `dora run` process (daemon and coordinator in one) in MB, and `cpu_s`: CPU time of
+    source, sink and daemon while streaming.
     """
     dora = ensure_dora()
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         (d / "source.py").write_text(SOURCE)
         (d / "sink.py").write_text(SINK)
-        out = d / "out.json"
-        flow = FLOW.format(n=n, period=period, out=out, delay=delay, queue=queue)
+        out, source_out = d / "out.json", d / "source.json"
+        flow = FLOW.format(
+            n=n, period=period, out=out, delay=delay, queue=queue, source_out=source_out
+        )
         (d / "flow.yml").write_text(flow)
         budget = n * max(period, delay) + 30
         env = {"PATH": f"{VENV / 'bin'}:/usr/bin:/bin", "HOME": tmp}
@@ -122,12 +143,18 @@ def run(n: int, period: float, delay: float = 0.0, queue: int = 10) -> dict:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        stop, peak = threading.Event(), {}
-        watcher = threading.Thread(target=_peak_rss_mb, args=(psutil.Process(proc.pid), stop, peak))
+        stop, peak, cpu = threading.Event(), {}, []
+        watcher = threading.Thread(
+            target=_peak_rss_mb, args=(psutil.Process(proc.pid), stop, peak, cpu)
+        )
         watcher.start()
         proc.wait(timeout=budget + 30)
         stop.set()
         watcher.join()
         result = json.loads(out.read_text())
         result["daemon_rss_mb"] = peak.get("daemon", float("nan"))
+        # source, sink and daemon while streaming (the daemon's from its samples)
+        source_cpu = json.loads(source_out.read_text())["cpu_s"] if source_out.exists() else 0
+        daemon_cpu = _cpu_between(cpu, result.get("t0"), result.get("t1"))
+        result["cpu_s"] = result.get("cpu_s", float("nan")) + source_cpu + daemon_cpu
         return result

@@ -4,7 +4,8 @@ The producer (a process of its own) and the consumer stamp each frame with `time
 clock for both processes of a host) at: send start, slot taken, Zenoh put returned (producer),
 Zenoh callback entered, queued for the node, and the node's thread holding the message
 (consumer). Medians and p99 of each step, from `python -m bench.hop_profile [--messages N]
-[--loan]` (`--loan`: the producer fills a loaned slot, so no slot is taken in `send`).
+[--loan] [--direct]` (`--loan`: the producer fills a loaned slot, so no slot is taken in
+`send`; `--direct`: the consumer's thread reads Zenoh's FIFO, so there is no callback to time).
 
 The timers are wrappers put around the runtime's methods here, in this bench only.
 """
@@ -83,14 +84,33 @@ STEPS = (
 )
 
 
-def consume(key: str, ep: str, n: int, loan: bool) -> tuple[dict, dict]:
+def consume(key: str, ep: str, n: int, loan: bool, direct: bool) -> tuple[dict, dict]:
     """Consumer stamps per frame and the producer's, from one run of `n` frames."""
     session = open_session([ep], [])
     group = InletGroup()
-    inlet = Inlet(session, key, "lossless", 4, group.wake)
+    inlet = Inlet(session, key, "lossless", 4, group.wake, direct=direct)
     inlet.screen.expect(ANY)
     group.inlets["frames"] = inlet
     mine: dict[int, dict[str, float]] = {}
+    if not direct:
+        _time_callback(session, inlet, key, mine)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", PRODUCER, ep, key, str(n), "1" if loan else "0"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    while (item := group.next(5.0)) is not None:
+        mine.setdefault(item[1].msg.seq, {})["woke"] = time.time()
+        del item
+    theirs = json.loads(proc.communicate()[0].splitlines()[-1])
+    group.close()
+    session.close()
+    return mine, {int(k): v for k, v in theirs.items()}
+
+
+def _time_callback(session, inlet: Inlet, key: str, mine: dict) -> None:
+    """Stamp entry into the Zenoh callback and the queueing of each message."""
     entered: list[float] = []
     inner_on, inner_deliver = inlet._on_sample, inlet.deliver
 
@@ -110,32 +130,20 @@ def consume(key: str, ep: str, n: int, loan: bool) -> tuple[dict, dict]:
         inlet._sub = session.declare_subscriber(
             key, __import__("zenoh").handlers.Callback(on_sample, indirect=False)
         )
-    proc = subprocess.Popen(
-        [sys.executable, "-c", PRODUCER, ep, key, str(n), "1" if loan else "0"],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    while (item := group.next(5.0)) is not None:
-        mine.setdefault(item[1].msg.seq, {})["woke"] = time.time()
-        del item
-    theirs = json.loads(proc.communicate()[0].splitlines()[-1])
-    group.close()
-    session.close()
-    return mine, {int(k): v for k, v in theirs.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--messages", type=int, default=300)
     ap.add_argument("--loan", action="store_true", help="the producer fills a loaned slot")
+    ap.add_argument("--direct", action="store_true", help="the consumer reads Zenoh's FIFO")
     args = ap.parse_args()
     if not shm.available():
         sys.exit("no /dev/shm on this host")
     print(f"# load average {os.getloadavg()[0]:.2f}", flush=True)
     ep = free_tcp_endpoint()
     key = keys.data("bench", "profile", "frames")
-    mine, theirs = consume(key, ep, args.messages, args.loan)
+    mine, theirs = consume(key, ep, args.messages, args.loan, args.direct)
     rows = [{**theirs[i], **mine[i]} for i in sorted(mine) if i in theirs and i >= 10]
     for a, b, label in STEPS:
         ms = np.array([r[b] - r[a] for r in rows if a in r and b in r]) * 1000

@@ -240,6 +240,7 @@ def compare(n: int, warmup: int = 10) -> None:
         "  rvdslam: 30 Hz frames that went in shm slots", ours["in_slots"], f"of {ours['frames']}"
     )
     for name, res in (
+        ("dora-rs (source, sink, daemon)", peer),
         ("rvdslam", ours),
         ("rvdslam callback", handed),
         ("rvdslam copy", copied),
