@@ -240,14 +240,14 @@ def compare(n: int, warmup: int = 10) -> None:
         "  rvdslam: 30 Hz frames that went in shm slots", ours["in_slots"], f"of {ours['frames']}"
     )
     for name, res in (
-        ("dora-rs (source, sink, daemon)", peer),
+        ("dora-rs (source, sink, daemon)", peer),  # rvdslam's: producer and consumer
         ("rvdslam", ours),
         ("rvdslam callback", handed),
         ("rvdslam copy", copied),
         ("rvdslam bytes", old),
         ("raw Zenoh", floor),
     ):
-        figure(f"  CPU of both processes per frame, {name}", res["cpu_ms"], "ms")
+        figure(f"  CPU per 30 Hz frame, {name}", res["cpu_ms"], "ms")
     ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
     gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
     figure("throughput, 2 processes", gb[0], "GB/s", gb[0] / gb[1], "dora-rs")

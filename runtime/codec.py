@@ -10,6 +10,7 @@ PNG or JPEG, or leaves colour out (`depth_only`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import struct
@@ -224,27 +225,33 @@ def build(header: dict[str, Any], body: memoryview | np.ndarray) -> Message:
         raise CodecError(f"header lacks fields or arrays: {exc}") from exc
     for name, spec in arrays:
         dtype, shape, off, nbytes, encoding = _array_spec(name, spec, len(body))
-        raw = body[off : off + nbytes]
-        if encoding == "raw":
-            arr = np.frombuffer(raw, dtype=dtype) if nbytes else np.empty(0, dtype)
+        if encoding == "raw":  # a view at its offset: one call, no slice of `body` first
+            count = nbytes // dtype.itemsize
+            arr = np.frombuffer(body, dtype, count, off) if nbytes else np.empty(0, dtype)
             values[name] = arr.reshape(shape)
         else:
-            values[name] = _decompress(raw, encoding).reshape(shape)
+            values[name] = _decompress(body[off : off + nbytes], encoding).reshape(shape)
     try:
         return cls(**values)
     except TypeError as exc:
         raise CodecError(f"fields do not make a {cls.__name__}: {exc}") from exc
 
 
+@functools.lru_cache(maxsize=64)
+def _dtype(name: str) -> np.dtype:
+    """`np.dtype(name)`, remembered: a message names the same few each time."""
+    return np.dtype(name)
+
+
 def _array_spec(name: str, spec: Any, room: int) -> tuple[np.dtype, list[int], int, int, str]:
     """One array's (dtype, shape, offset, bytes, encoding), checked against `room` bytes."""
     try:
         dtype_str, shape, off, nbytes, encoding = spec
-        dtype = np.dtype(dtype_str)
+        dtype = _dtype(dtype_str)
         shape = [int(n) for n in shape]
     except (TypeError, ValueError) as exc:
         raise CodecError(f"array {name!r}: bad description {spec!r}") from exc
-    if dtype.hasobject or not all(isinstance(v, int) for v in (off, nbytes)):
+    if dtype.hasobject or type(off) is not int or type(nbytes) is not int:
         raise CodecError(f"array {name!r}: bad description {spec!r}")
     if off < 0 or nbytes < 0 or off + nbytes > room:
         raise CodecError(
