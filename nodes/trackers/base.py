@@ -144,9 +144,8 @@ class Tracker(Processor):
         if info is None:
             info = degeneracy.surface_information(depth, frame.K, p.information_stride)
         motion = motion._replace(information=info)
-        # Before the model has seen a motion it predicts none: on a view degenerate from the
-        # first frame (the bare sphere) the unconstrained directions then stay still instead
-        # of integrating the aligner's noise, which the model would learn as a spin.
+        if not self.spin.ready:
+            return motion, False
         pivot, lever = degeneracy.view_extent(depth, frame.K, p.information_stride)
         constraint = degeneracy.analyse(info, pivot, lever, p.degenerate_ratio)
         if not constraint.degenerate:
