@@ -44,6 +44,9 @@ def test_default_graph_end_to_end(tmp_path: Path) -> None:
     assert s["nodes"]["mapper"]["links"]["keyframes"]["received"] >= 2  # first and last
     # the key-frame TSDF meshes; the tracker's own mesh has no reader, so it is not extracted
     assert s["nodes"]["tracker"]["summary"]["meshes_emitted"] == 0
+    # the tracker and the mapper free their volumes in `close`; their figures stay
+    assert s["nodes"]["tracker"]["summary"]["voxel_memory_mb"] > 0
+    assert s["nodes"]["mapper"]["summary"]["active_blocks"] > 0
     stamps, poses = tum.read_trajectory(out / "trajectory.txt")
     gt_stamps, gt = tum.read_trajectory(out / "groundtruth.txt")
     assert len(stamps) == 45 and np.array_equal(stamps, gt_stamps)

@@ -8,7 +8,8 @@ import pytest
 from rvdslam.runtime.memory import MALLOC_TRIM, release_freed_memory
 
 
-def _rss_mb() -> float:
+def rss_mb() -> float:
+    """This process's resident set size [MiB]."""
     with open("/proc/self/status") as f:
         return next(int(ln.split()[1]) for ln in f if ln.startswith("VmRSS")) / 1024
 
@@ -20,7 +21,7 @@ def test_freed_blocks_below_a_live_one_are_returned() -> None:
     blocks = [np.ones(8192) for _ in range(3200)]  # 210 MB
     keep = blocks[-1]
     del blocks
-    before = _rss_mb()
+    before = rss_mb()
     assert release_freed_memory()
-    assert before - _rss_mb() > 100, "malloc_trim returned less than half of 210 MB"
+    assert before - rss_mb() > 100, "malloc_trim returned less than half of 210 MB"
     assert keep.sum() == 8192

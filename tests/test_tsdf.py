@@ -24,6 +24,8 @@ from rvdslam.nodes.lib.messages import Mesh, PointCloud, Pose, PosedFrame, RGBDF
 from rvdslam.nodes.lib.tsdf_volume import TsdfVolume
 from rvdslam.nodes.mappers.keyframe_tsdf import KeyframeTsdf
 from rvdslam.nodes.mappers.tsdf import Tsdf
+from rvdslam.runtime.memory import MALLOC_TRIM, release_freed_memory
+from tests.test_memory import rss_mb
 
 W, H = 512, 424
 FX, FY, CX, CY = 366.2, 366.2, 259.7, 202.2
@@ -192,6 +194,37 @@ def test_memory_grows_with_the_surface_not_with_frames(box_scene) -> None:
     assert vol.memory_bytes == vol.active_blocks * 4**3 * 8
     vol.reset()
     assert vol.active_blocks == 0 and vol.frames_integrated == 0
+
+
+@pytest.mark.skipif(MALLOC_TRIM is None, reason="the C library has no malloc_trim")
+def test_release_frees_the_voxels_and_keeps_the_figures(box_scene) -> None:
+    """What a finished node does in `close`: the room for 10,000 blocks of 8^3 voxels with
+    colour (61 MB, the default graph's tracker) goes back to the system; the summary's
+    figures stay; `reset` makes the volume usable again."""
+    _, poses, depths = box_scene
+    vol = TsdfVolume(voxel_size=0.005, block_resolution=8, block_count=10_000)
+    vol.integrate(depths[0], None, INTR, poses[0], 1000.0)
+    blocks, memory = vol.active_blocks, vol.memory_bytes
+    before = rss_mb()
+    vol.release()
+    release_freed_memory()
+    assert before - rss_mb() > 40, "release returned less than 40 of the 61 MB"
+    assert (vol.active_blocks, vol.memory_bytes) == (blocks, memory) and blocks > 0
+    vol.reset()
+    assert vol.active_blocks == 0
+    vol.integrate(depths[0], None, INTR, poses[0], 1000.0)
+    assert vol.active_blocks == blocks
+
+
+def test_node_keeps_its_figures_after_close(box_scene) -> None:
+    _, poses, depths = box_scene
+    node = Tsdf(voxel_size=0.01)
+    for i in range(6):
+        node.process("frames", posed(depths[i], poses[i], i))
+    assert node.finish()
+    before = node.summary()
+    node.close()
+    assert node.summary() == before and before["active_blocks"] > 0
 
 
 # --- real frames with ground truth ---------------------------------------------------------

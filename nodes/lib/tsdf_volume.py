@@ -157,15 +157,27 @@ class TsdfVolume:
         )
         self._frustum: o3c.Tensor | None = None  # block coordinates of the last integration
         self.frames_integrated = 0
+        self._released: tuple[int, int] | None = None
+
+    def release(self) -> None:
+        """Free the voxels of a volume that is done (its node's stream ended), keeping its
+        figures (`active_blocks`, `memory_bytes`) readable; `reset` makes it usable again."""
+        if self._released is None:
+            self._released = (self.active_blocks, self.capacity_blocks)
+        self.grid = self._frustum = None
 
     @property
     def active_blocks(self) -> int:
         """Number of allocated voxel blocks: the memory figure, grows with the surface."""
+        if self._released is not None:
+            return self._released[0]
         return int(self.grid.hashmap().size())
 
     @property
     def capacity_blocks(self) -> int:
         """Blocks the hash map has room for before it grows again."""
+        if self._released is not None:
+            return self._released[1]
         return int(self.grid.hashmap().capacity())
 
     @property

@@ -85,6 +85,10 @@ class Tsdf(Processor):
             return None
         return self._emit() if self._since_mesh else None
 
+    def close(self) -> None:
+        """Free the volume once the final mesh is out: it is not held while the sinks work."""
+        self.volume.release()
+
     def _emit(self) -> list[tuple[str, Any]]:
         t0 = time.perf_counter()
         m = self.volume.extract_mesh()

@@ -541,6 +541,13 @@ class PoseGraph(Processor):
         out += [("trajectory", pose) for pose in self.corrected_trajectory()]
         return out
 
+    def close(self) -> None:
+        """Drop the key frames' clouds once the trajectory is out (up to 10,000 points each):
+        they are not held while the rest of the graph finishes."""
+        for kf in self.keyframes:
+            kf.cloud.clear()
+        self._key_image = None
+
     def summary(self) -> dict[str, Any]:
         n = self.frames_in
         return {
