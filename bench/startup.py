@@ -8,11 +8,13 @@ in one run: ratios are before / after. `check` also prints its largest import
 (`python -X importtime`). The DIFODO figure is the second run of a 3-frame graph (numba's
 disk cache warm, in each tree), start to exit. The main job runs in one process (no `process:`
 groups), so its peak RSS is that process's; it runs over 20 and over 90 deg, to show whether
-the peak grows with the run. `--before-path DIR` puts DIR after the before
+the peak grows with the run, and with `--revolution` over the whole 360 deg of
+`graphs/default.yaml` (the README's figure; about 5 min per tree). `--before-path DIR` puts DIR after the before
 tree on its PYTHONPATH: a library as it was then, e.g. the CUDA build of Open3D unpacked from
 its wheel (`pip download open3d==0.20.0 --no-deps`, then unzip) against today's open3d-cpu.
 
     python -m bench.startup [--before REV] [--before-path DIR] [--repeat N] [--no-rss]
+                            [--revolution]
 """
 
 from __future__ import annotations
@@ -80,16 +82,16 @@ def largest_import(env: dict[str, str]) -> tuple[str, float]:
 
 
 ARCS_DEG = (20, 90)  # the main job's peak RSS over these arcs
+REVOLUTION_DEG = 360  # graphs/default.yaml's own arc, with --revolution
 
 
-def main_job_rss(env: dict[str, str], out: Path) -> dict[int, float]:
-    """Peak RSS [MB] of `run default` per arc of ARCS_DEG, after a 2-deg run that fills numba's
+def main_job_rss(env: dict[str, str], out: Path, arcs: tuple[int, ...]) -> dict[int, float]:
+    """Peak RSS [MB] of `run default` per arc of `arcs`, after a 2-deg run that fills numba's
     disk cache for this tree (a first run compiles: 798 MB against 651 for the second, measured)."""
     job = [*CLI, "run", "default", "--out", str(out)]
     measure([*job, "--set", "camera.duration_deg=2"], env)
     return {
-        deg: measure([*job, "--set", f"camera.duration_deg={deg}"], env)["rss_mb"]
-        for deg in ARCS_DEG
+        deg: measure([*job, "--set", f"camera.duration_deg={deg}"], env)["rss_mb"] for deg in arcs
     }
 
 
@@ -121,6 +123,11 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure, median (default 3)")
     ap.add_argument(
         "--no-rss", action="store_true", help="skip the main job's peak RSS (~3 min per tree)"
+    )
+    ap.add_argument(
+        "--revolution",
+        action="store_true",
+        help="the main job's peak RSS over the full revolution too (~5 min more per tree)",
     )
     args = ap.parse_args()
     # others' load inflates wall time first: CPU time and the before/after ratios hold better
@@ -158,8 +165,9 @@ def main() -> int:
             module, seconds = largest_import(env)
             figure(f"check, largest import ({tree}): {module}", seconds, "s")
         if not args.no_rss:
-            rss = {t: main_job_rss(env, tmp / t) for t, env in envs.items()}
-            for deg in ARCS_DEG:
+            arcs = (*ARCS_DEG, REVOLUTION_DEG) if args.revolution else ARCS_DEG
+            rss = {t: main_job_rss(env, tmp / t, arcs) for t, env in envs.items()}
+            for deg in arcs:
                 figure(f"main job ({deg} deg) peak RSS, before", rss["before"][deg], "MB")
                 figure(
                     f"main job ({deg} deg) peak RSS",
