@@ -3,11 +3,13 @@ across processes, against dora-rs on the same frames in the same run (`bench/dor
 and the runtime's overhead against calling the same nodes in a plain loop.
 
 Across processes rvdslam's frames travel in shared memory (`runtime.shm`), the source filling
-a slot it was lent (`Outlet.loan`, no copy on send); the same runtime with `send` copying the
-frame into a slot (`copy`), with shared memory left out (`bytes`: the whole payload through Zenoh, as before) and raw Zenoh run in the
-same run: raw is a bytes put of the same frame, its callback copying the payload out
-(zenoh-python has no buffer view), no codec, no screen and no hand-off to a node's thread.
-CPU time of both processes is reported per frame.
+a slot it was lent (`Outlet.loan`, no copy on send) and the consumer's thread reading Zenoh's
+FIFO (a direct inlet). In the same run: the runtime with its consumer's Zenoh callback handing
+each frame over (`callback`), with `send` copying the frame into a slot (`copy`), with shared
+memory left out (`bytes`: the whole payload through Zenoh), and raw Zenoh: a bytes put of the
+same frame, its callback copying the payload out (zenoh-python has no buffer view), no codec,
+no screen and no hand-off to a node's thread. CPU time of both processes while streaming is
+reported per frame (dora-rs: its source, sink and daemon).
 
     python -m bench.transport [--messages N] [--no-peer]
 """
