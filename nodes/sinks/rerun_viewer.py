@@ -44,6 +44,13 @@ NODE_SERIES = {"rate_hz": "", "queue": " queue", "drops": " drops", "latency_ms"
 # 15 Hz as in the main job, 750 frames: +7.3 MB while logging and +2.4 MB at the close against
 # +12.8 and +21.8 with the default, a file of 31.8 MB against 37.1
 SAVE_FLUSH_TICK_S = 2.0
+# Rerun keeps every batch logged from Python alive until the next flush (its bindings' "garbage
+# queue", drained only by flush and disconnect, so that no release callback takes the GIL at
+# the wrong time): a stream that is never flushed holds every image logged to the end. The
+# viewer starts a flush, without waiting, every `flush_every_s`. The node fed as in the main
+# job (2,700 frames with poses and statuses, an image pair every 15th, as fast as it takes
+# them): the process grew by 83 MB from the 300th frame to the 2,400th without, by 16 MB to
+# the 1,200th and 21 to the 2,400th with it (what mimalloc, Rerun's allocator, keeps for reuse).
 # Rerun 0.41 keeps analytics off when its config says so (`rerun analytics disable`) or when
 # `CI` is set; the spawned viewer gets the latter in its own environment only.
 VIEWER_ENV = {"CI": "1", "RERUN_APP_ONLY": "true"}
@@ -74,6 +81,11 @@ class RerunViewerParams(Params):
         100, ge=2, description="points per logged piece of a trajectory (see Strip) [poses]"
     )
     application_id: str = Field("rvdslam", description="Rerun application id [-]")
+    flush_every_s: float = Field(
+        SAVE_FLUSH_TICK_S,
+        gt=0,
+        description="start a flush this often, which frees what Rerun holds of the data [s]",
+    )
 
 
 class Strip:
@@ -132,6 +144,7 @@ class RerunViewer(Sink):
         self.gt_trajectory = Strip(GT_TRAJECTORY, chunk, [0, 200, 80], GT_LINE)
         self.last_gt_seq: int | None = None
         self._last_image = -float("inf")
+        self._last_flush = time.monotonic()
         self.now: tuple[int, float] = (0, 0.0)  # (seq, stamp) of the newest data message
         self.statuses: dict[str, dict[str, Any]] = {}  # node -> latest status, in arrival order
         self.viewer: subprocess.Popen[bytes] | None = None
@@ -200,7 +213,22 @@ class RerunViewer(Sink):
             self._mesh(msg)
         elif port == "status":
             self._status(msg)
+        self._flush_now_and_then()
         return None
+
+    def _flush_now_and_then(self) -> None:
+        """Start a flush every `flush_every_s`, without waiting for it: it drains Rerun's
+        garbage queue (see the note above the params), so the logged data is not held to the end."""
+        now = time.monotonic()
+        if now - self._last_flush < self.params.flush_every_s:
+            return
+        self._last_flush = now
+        try:
+            self.rec.flush(timeout_sec=0.0)
+        except RuntimeError as exc:  # a viewer gone: `_flush` says so at the end
+            if self.params.mode == "save":
+                raise
+            self.ctx.log.debug("%s: flush failed: %s", self.ctx.name, exc)
 
     def _frame(self, f: RGBDFrame) -> None:
         rr, p = self.rr, self.params
