@@ -286,7 +286,7 @@ class Inlet:
         self._in_recv = False  # the node's thread is blocked in Zenoh's FIFO (direct)
         self._recv_lock = threading.Lock()  # no call into the subscriber races its undeclare
         self.reader: SlotReader | None = None
-        if self.direct:  # its own session's pokes must reach it: origin any
+        if self.direct and session is not None:  # its own session's pokes reach it: origin any
             # one sample in Zenoh's FIFO, the rest in the queue (`_drain`): queue + 1 held, as
             # with the callback, which holds one more while it waits for room
             self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(1))
@@ -411,6 +411,8 @@ class Inlet:
         threading.Thread(target=self._put_poke, name="poke", daemon=True).start()
 
     def _put_poke(self) -> None:
+        if self._session is None:
+            return
         with contextlib.suppress(zenoh.ZError):
             self._session.put(
                 self.key, b"", attachment=POKE, allowed_destination=zenoh.Locality.SESSION_LOCAL

@@ -257,13 +257,14 @@ class _Ring:
         lo = self.base + slot * self.slot_size
         first, end = self.start + slot * self.slot_size, self.start + (slot + 1) * self.slot_size
         loan = self.loans.get(slot)
-        lent = loan is not None and not loan.sent
-        at = loan.used if lent else 0
+        if loan is not None and loan.sent:
+            loan = None  # an older loan of this slot, sent already: nothing lent now
+        at = loan.used if loan is not None else 0
         arrays, copies = dict(lay.header["arrays"]), []
         for name, raw in lay.arrays:
             src = np.frombuffer(raw, np.uint8)
             address, n = src.ctypes.data, len(src)
-            if lent and n and first <= address and address + n <= end:
+            if loan is not None and n and first <= address and address + n <= end:
                 off = address - first  # filled in place by its producer: no copy
             else:
                 off, at = at, at + n + padding(n)
@@ -274,7 +275,7 @@ class _Ring:
         self.stamps[slot] = -1
         for where, src in copies:
             self.bytes[where : where + len(src)] = src
-        if lent:
+        if loan is not None:
             loan.sent = True
         self.written[slot], self.holders[slot] = stamp, holders
         self.stamps[slot] = stamp
