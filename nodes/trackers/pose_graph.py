@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rvdslam.nodes.lib import alignment, se3
+from rvdslam.nodes.lib import alignment, graph_refinement, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
 from rvdslam.nodes.lib.edge_information import constrained_only, constraint, edge_information
@@ -138,6 +138,7 @@ class PoseGraph(Processor):
         self.frames_in = 0
         self._key_image: RGBDFrame | None = None  # the newest key frame's images
         self._tail: PosedFrame | None = None  # the last tracked frame if not a key frame
+        self.refinement: graph_refinement.Refinement | None = None  # at the end of the stream
 
     # --- per frame ------------------------------------------------------------------------
     def process(self, port: str, msg: PosedFrame) -> Emitted:
@@ -538,7 +539,13 @@ class PoseGraph(Processor):
                 if rec.seq == tail.seq:
                     rec.key, rec.T_key_frame, rec.refined = len(self.keyframes) - 1, np.eye(4), True
                     break
-        out += [("trajectory", pose) for pose in self.corrected_trajectory()]
+        refine = self.params.refine_graph and bool(self.loops)  # a closed loop: a consistent guess
+        if refine:
+            out += self._refine()
+        trajectory = self.corrected_trajectory()
+        if refine and self.params.refine_interpolate:
+            trajectory = self._between_key_frames(trajectory)
+        out += [("trajectory", pose) for pose in trajectory]
         return out
 
     def close(self) -> None:
@@ -547,6 +554,44 @@ class PoseGraph(Processor):
         for kf in self.keyframes:
             kf.cloud.clear()
         self._key_image = None
+
+    def _between_key_frames(self, trajectory: list[Pose]) -> list[Pose]:
+        """Frames between key frames on the geodesic between the refined key frames
+        (`graph_refinement.between_key_frames`)."""
+        stamps = np.array([p.stamp for p in trajectory])
+        key_stamps = np.array([k.stamp for k in self.keyframes])
+        key_poses = [self.node_pose(k.index) for k in self.keyframes]
+        poses = graph_refinement.between_key_frames(stamps, key_stamps, key_poses)
+        return [p if T is None else dataclasses.replace(p, T=T)
+                for p, T in zip(trajectory, poses, strict=True)]  # fmt: skip
+
+    def _refine(self) -> list[tuple[str, Any]]:
+        """`graph_refinement.refine` with this graph's checked alignment and optimiser; the
+        refined key-frame poses go out on `keyframe_poses`."""
+        p = self.params
+        self.refinement = graph_refinement.refine(
+            self.graph, self._refine_pair, self._optimise, p.refine_angle_deg, p.refine_rounds,
+            p.refine_min_move_deg,
+        )  # fmt: skip
+        return [
+            ("keyframe_poses", self._pose(k.seq, k.stamp, self.node_pose(k.index), k.gt_pose))
+            for k in self.keyframes
+        ]
+
+    def _refine_pair(
+        self, s: int, t: int, guess: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """GICP of key frame `s` onto `t` from `guess`, gated as an edge and refused beyond
+        `refine_max_correction_deg`; its answer and information where the data constrains
+        it (`_constrained`)."""
+        p = self.params
+        src, dst = self.keyframes[s], self.keyframes[t]
+        T, fitness, rmse = graph_refinement.gicp(src.cloud, dst.cloud, guess, p.refine_max_dist)
+        gate = self._edge_gate(dst.cloud, p.edge_rmse_sigmas)
+        _, turn = alignment.correction(guess, T, alignment.centroid(src.cloud))
+        if fitness < gate.min_fitness or rmse > gate.max_rmse or turn > p.refine_max_correction_deg:
+            return None
+        return self._constrained(T, guess, src, dst)
 
     def summary(self) -> dict[str, Any]:
         n = self.frames_in
@@ -564,6 +609,7 @@ class PoseGraph(Processor):
             "loops_reverted": self.loops_reverted,
             "loop_log": self.loop_log,
             "optimisations": self.optimisations,
+            "refinement": self.refinement.summary() if self.refinement else None,
             "process_ms_mean": 1000 * self.process_s / n if n else None,
             "rate_hz": n / self.process_s if self.process_s else None,
             "cpu_rate_hz": n / self.process_cpu_s if self.process_cpu_s else None,

@@ -163,3 +163,29 @@ class PoseGraphParams(Params):
         2.0, ge=0, description="optimiser: weight of loop edges against odometry edges"
     )
     max_iterations: int = Field(100, ge=1, description="optimiser iterations [1]")
+    # Global refinement at the end of the stream (`nodes/lib/graph_refinement.py`)
+    refine_graph: bool = Field(
+        True,
+        description="at the end of the stream, once a loop is closed: align every key frame "
+        "to every key frame it overlaps, from the optimised poses, and optimise again",
+    )
+    refine_angle_deg: float = Field(
+        20.0, gt=0, le=90, description="refinement: pairs with viewing directions within [deg]"
+    )
+    refine_max_dist: list[float] = Field(
+        [0.02], min_length=1, description="refinement ICP distances, coarse to fine [m]"
+    )
+    refine_max_correction_deg: float = Field(
+        2.0,
+        gt=0,
+        description="refinement: a pair's ICP turning the optimised guess more is refused [deg]",
+    )
+    refine_rounds: int = Field(1, ge=1, le=10, description="refinement rounds at most [1]")
+    refine_min_move_deg: float = Field(
+        0.05, ge=0, description="refinement stops once no key frame turns more than this [deg]"
+    )
+    refine_interpolate: bool = Field(
+        True,
+        description="after the refinement, frames between key frames on the geodesic between "
+        "their refined key frames, by time (off: the tracker's pose relative to its key frame)",
+    )

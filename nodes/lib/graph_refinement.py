@@ -1,0 +1,169 @@
+"""Global refinement of a closed pose graph at the end of the stream (multiway registration).
+
+During the stream a key frame is aligned only to its few predecessors and, once a revolution
+later, to a loop partner; each of those edges has its own error (0.25 deg on average on the
+debris and cubesat targets after the model tracker, up to 1.7 deg), and the poses between the
+loops are a chain of them. Once the loop is closed, the optimised poses are a consistent
+guess everywhere, so every key frame can be aligned to every key frame whose view overlaps
+it (viewing directions within `angle_deg`: neighbours, a few steps apart, and across the
+seam), and the graph optimised again with all of them, as Open3D's multiway registration
+does; repeated while the graph still moves. `refine` takes the pose graph's own checked
+alignment (its gate and its degeneracy-aware information) and optimiser, so the edges it
+adds are judged like the stream's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from rvdslam.nodes.lib import se3
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+# (source, target, guess T_target_source) -> (T_target_source, 6x6 information), None: refused
+Align = Callable[[int, int, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
+
+
+@dataclass
+class Refinement:
+    """What a refinement did: pairs checked and accepted per round, the largest rotation of a
+    key frame per round [deg], and its cost (CPU of the calling thread and wall) [s]."""
+
+    pairs: list[int] = field(default_factory=list)
+    accepted: list[int] = field(default_factory=list)
+    moved_deg: list[float] = field(default_factory=list)
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "rounds": len(self.pairs),
+            "pairs": self.pairs,
+            "accepted": self.accepted,
+            "moved_deg": [round(m, 4) for m in self.moved_deg],
+            "cpu_s": round(self.cpu_s, 3),
+            "wall_s": round(self.wall_s, 3),
+        }
+
+
+def view_pairs(
+    poses: list[np.ndarray], angle_deg: float, min_gap: int = 2
+) -> list[tuple[int, int]]:
+    """(source, target) key-frame pairs, source > target + `min_gap` - 1, whose viewing
+    directions (camera z in the map frame) are within `angle_deg`; consecutive key frames
+    (min_gap 2) are left out, their odometry edge joins them already."""
+    if len(poses) < 2:
+        return []
+    z = np.array([T[:3, 2] for T in poses])
+    close = np.triu(z @ z.T >= np.cos(np.radians(angle_deg)), k=min_gap)
+    target, source = np.nonzero(close)
+    return [(int(s), int(t)) for s, t in zip(source, target, strict=True)]
+
+
+def gicp(
+    source: o3d.geometry.PointCloud,
+    target: o3d.geometry.PointCloud,
+    guess: np.ndarray,
+    distances: list[float],
+    iterations: int = 30,
+) -> tuple[np.ndarray, float, float]:
+    """Generalized ICP (Segal et al. 2009, Open3D's) from `guess`, coarse to fine over
+    `distances`, on one thread: T_target_source, fitness and inlier RMSE of the finest level.
+
+    Plane-to-plane rather than the stream's point-to-plane: on the cubesat's key-frame clouds
+    (1 cm voxels, about 1,800 points) started at the ground truth, point-to-plane ICP moved
+    pairs 15 deg apart by 0.56 deg on average, GICP by 0.17 (0.22 / 0.19 for neighbours).
+    """
+    from open3d.pipelines import registration as reg
+
+    from rvdslam.nodes.lib.serial import open3d_serial
+
+    T, r = guess, None
+    with open3d_serial():
+        for d in distances:
+            r = reg.registration_generalized_icp(
+                source, target, d, T, reg.TransformationEstimationForGeneralizedICP(),
+                reg.ICPConvergenceCriteria(max_iteration=iterations),
+            )  # fmt: skip
+            T = np.array(r.transformation)
+    assert r is not None, "no ICP distances"
+    return T, float(r.fitness), float(r.inlier_rmse)
+
+
+def _poses(graph: o3d.pipelines.registration.PoseGraph) -> list[np.ndarray]:
+    return [np.array(n.pose) for n in graph.nodes]
+
+
+def refine(
+    graph: o3d.pipelines.registration.PoseGraph,
+    align: Align,
+    optimise: Callable[[], None],
+    angle_deg: float,
+    rounds: int,
+    min_move_deg: float,
+) -> Refinement:
+    """Up to `rounds` times: align every overlapping pair (`view_pairs`) from the graph's
+    current poses with `align`, put the accepted ones in `graph` as uncertain edges (the
+    optimiser's line process may prune them) in place of the last round's, and `optimise`;
+    stop once no key frame turned more than `min_move_deg`. Changes `graph` in place."""
+    from open3d.pipelines import registration
+
+    done = Refinement()
+    t0, c0 = time.perf_counter(), time.thread_time()
+    base = list(graph.edges)
+    for _ in range(rounds):
+        before = _poses(graph)
+        pairs = view_pairs(before, angle_deg)
+        added = []
+        for s, t in pairs:
+            answer = align(s, t, se3.inv(before[t]) @ before[s])
+            if answer is not None:
+                T, info = answer
+                added.append(registration.PoseGraphEdge(s, t, T, info, uncertain=True))
+        graph.edges.clear()
+        for e in base + added:
+            graph.edges.append(e)
+        optimise()
+        after = _poses(graph)
+        moved = max(float(np.degrees(se3.rotation_angle(se3.inv(a) @ b)))
+                    for a, b in zip(before, after, strict=True))  # fmt: skip
+        done.pairs.append(len(pairs))
+        done.accepted.append(len(added))
+        done.moved_deg.append(moved)
+        if moved < min_move_deg:
+            break
+    done.cpu_s, done.wall_s = time.thread_time() - c0, time.perf_counter() - t0
+    return done
+
+
+def between_key_frames(
+    stamps: np.ndarray, key_stamps: np.ndarray, key_poses: list[np.ndarray]
+) -> list[np.ndarray | None]:
+    """The pose at each of `stamps` on the geodesic between the refined key frames around it,
+    by time (None before the first key frame or after the last: keep what is there).
+
+    Replaces the tracker's pose relative to its key frame: after the model tracker its
+    rotation error there is 0.3 deg on average (0.24 deg a step, noise that does not add up),
+    while the target's motion over the 5 deg between key frames is smooth (constant spin is
+    exactly a geodesic). Measured on the refined graphs: ATE 7.5 -> 2.8 mm on debris, 9.2 ->
+    6.2 on cubesat; keeping a quarter of the tracker's departure from its own geodesic gave
+    3.2 / 6.3 mm, all of it 7.5 / 9.2.
+    """
+    key_stamps = np.asarray(key_stamps, dtype=float)
+    out: list[np.ndarray | None] = []
+    for t in np.asarray(stamps, dtype=float):
+        k = int(np.searchsorted(key_stamps, t, side="right")) - 1
+        if k < 0 or k >= len(key_stamps) - 1:
+            exact = len(key_stamps) and k >= 0 and t == key_stamps[-1]
+            out.append(key_poses[-1] if exact else None)
+            continue
+        a = (t - key_stamps[k]) / (key_stamps[k + 1] - key_stamps[k])
+        A, B = key_poses[k], key_poses[k + 1]
+        out.append(A @ se3.exp(a * se3.log(se3.inv(A) @ B)))
+    return out

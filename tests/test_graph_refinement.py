@@ -1,0 +1,88 @@
+"""The pose graph's global refinement at the end of the stream (`nodes/lib/graph_refinement.py`).
+
+One revolution at 54 deg/s (100 frames), box-filtered, the odometry ground truth with a
+constant per-frame bias and a per-frame jitter (a tracker whose errors do not all add up), run
+through two pose graphs on the same frames, refinement off and on; the first then refines
+its graph too, which must give the second's poses exactly. Figures when
+written (ATE of the key frames / of every frame): off 4.6 / 4.9 mm, on 2.9 / 3.1 mm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rvdslam.nodes.drivers.scenario import Scenario
+from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.lib import graph_refinement, metrics, se3
+from rvdslam.nodes.lib.messages import PosedFrame
+from rvdslam.nodes.trackers.pose_graph import PoseGraph
+
+FRAMES = 100
+BIAS = se3.exp(np.array([4e-4, -3e-4, 3e-4, 3e-4, 4e-4, -2e-4]))
+
+
+@pytest.fixture(scope="module")
+def runs() -> dict:
+    scenario = Scenario(spin_rate_dps=54.0, frames=FRAMES)
+    box = BoxFilter(u_min=40, u_max=450, v_min=100, v_max=380, z_max=2.3)
+    graphs = {"off": PoseGraph(refine_graph=False), "on": PoseGraph()}
+    rng = np.random.default_rng(0)
+    gt, T_odom, prev = [], np.eye(4), None
+    for i in range(FRAMES):
+        frame = box.process("frames", scenario.frame(i))["frames"]
+        if prev is not None:
+            T_odom = T_odom @ se3.inv(prev) @ frame.gt_pose @ BIAS
+        prev = frame.gt_pose
+        gt.append(frame.gt_pose)
+        jitter = se3.exp(np.concatenate([rng.normal(0, 1e-3, 3), rng.normal(0, 3e-3, 3)]))
+        fields = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame)}
+        posed = PosedFrame(**fields, pose=T_odom @ jitter)
+        for g in graphs.values():
+            g.process("frames", posed)
+    out = {"gt": np.array(gt)}
+    for name, g in graphs.items():
+        out[name] = np.array([m.T for port, m in g.finish() if port == "trajectory"])
+        out[name + "_graph"] = g
+    return out
+
+
+def key_frame_ate(graph: PoseGraph, gt: np.ndarray) -> float:
+    seqs = [k.seq for k in graph.keyframes]
+    poses = np.array([graph.node_pose(k.index) for k in graph.keyframes])
+    return metrics.ate(gt[seqs], poses).trans_m.rmse
+
+
+def test_refinement_brings_the_key_frames_and_the_trajectory_closer(runs: dict) -> None:
+    gt = runs["gt"]
+    off, on = runs["off_graph"], runs["on_graph"]
+    kf_off, kf_on = key_frame_ate(off, gt), key_frame_ate(on, gt)
+    ate_off, ate_on = (metrics.ate(gt, runs[n]).trans_m.rmse for n in ("off", "on"))
+    print(f"key frames {kf_off * 1e3:.2f} -> {kf_on * 1e3:.2f} mm, all frames "
+          f"{ate_off * 1e3:.2f} -> {ate_on * 1e3:.2f} mm", on.summary()["refinement"])  # fmt: skip
+    assert off.summary()["refinement"] is None and off.loops
+    s = on.summary()["refinement"]
+    assert s["accepted"][0] > len(on.keyframes)  # more than one pair per key frame
+    assert kf_on < 0.8 * kf_off
+    assert ate_on < 0.8 * ate_off
+
+
+def test_refinement_is_deterministic(runs: dict) -> None:
+    off, on = runs["off_graph"], runs["on_graph"]
+    off._refine()  # the same graph as `on` had before its refinement
+    assert off.refinement is not None
+    assert all(np.array_equal(off.node_pose(k.index), on.node_pose(k.index)) for k in on.keyframes)
+
+
+def test_between_key_frames_follows_the_geodesic_by_time() -> None:
+    A, B = np.eye(4), se3.exp(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.2]))
+    stamps = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    before, a, mid, b, after = graph_refinement.between_key_frames(
+        stamps, np.array([1.0, 3.0]), [A, B]
+    )
+    assert before is None and after is None  # outside the key frames: kept as they were
+    assert a is not None and np.allclose(a, A)
+    assert b is not None and np.allclose(b, B)
+    assert mid is not None and np.allclose(se3.log(mid), 0.5 * se3.log(B))
