@@ -4,7 +4,8 @@ One revolution at 54 deg/s (100 frames), box-filtered, the odometry ground truth
 constant per-frame bias and a per-frame jitter (a tracker whose errors do not all add up), run
 through two pose graphs on the same frames, refinement off and on; the first then refines
 its graph too, which must give the second's poses exactly. Figures when
-written (ATE of the key frames / of every frame): off 4.6 / 4.9 mm, on 2.9 / 3.1 mm.
+written (ATE of the key frames / of every frame): off 3.15 / 3.32 mm, on 1.76 / 1.68 mm
+(135 pairs, 2.0 s of CPU for the refinement); 27 s of CPU for the file at load 25.
 """
 
 from __future__ import annotations
