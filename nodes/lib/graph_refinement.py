@@ -53,17 +53,20 @@ class Refinement:
 
 
 def view_pairs(
-    poses: list[np.ndarray], angle_deg: float, min_gap: int = 2
+    poses: list[np.ndarray], angle_deg: float, max_pairs: int, min_gap: int = 2
 ) -> list[tuple[int, int]]:
     """(source, target) key-frame pairs, source > target + `min_gap` - 1, whose viewing
-    directions (camera z in the map frame) are within `angle_deg`; consecutive key frames
-    (min_gap 2) are left out, their odometry edge joins them already."""
+    directions (camera z in the map frame) are within `angle_deg`, at most `max_pairs` of
+    them (the closest directions); consecutive key frames (min_gap 2) are left out, their
+    odometry edge joins them already."""
     if len(poses) < 2:
         return []
     z = np.array([T[:3, 2] for T in poses])
-    close = np.triu(z @ z.T >= np.cos(np.radians(angle_deg)), k=min_gap)
+    cos = z @ z.T
+    close = np.triu(cos >= np.cos(np.radians(angle_deg)), k=min_gap)
     target, source = np.nonzero(close)
-    return [(int(s), int(t)) for s, t in zip(source, target, strict=True)]
+    keep = np.sort(np.argsort(-cos[target, source], kind="stable")[:max_pairs])
+    return [(int(source[k]), int(target[k])) for k in keep]
 
 
 def gicp(
@@ -105,10 +108,12 @@ def refine(
     align: Align,
     optimise: Callable[[], None],
     angle_deg: float,
+    pairs_per_keyframe: float,
     rounds: int,
     min_move_deg: float,
 ) -> Refinement:
-    """Up to `rounds` times: align every overlapping pair (`view_pairs`) from the graph's
+    """Up to `rounds` times: align every overlapping pair (`view_pairs`, at most
+    `pairs_per_keyframe` times the key frames) from the graph's
     current poses with `align`, put the accepted ones in `graph` as uncertain edges (the
     optimiser's line process may prune them) in place of the last round's, and `optimise`;
     stop once no key frame turned more than `min_move_deg`. Changes `graph` in place."""
@@ -119,7 +124,7 @@ def refine(
     base = list(graph.edges)
     for _ in range(rounds):
         before = _poses(graph)
-        pairs = view_pairs(before, angle_deg)
+        pairs = view_pairs(before, angle_deg, int(pairs_per_keyframe * len(before)))
         added = []
         for s, t in pairs:
             answer = align(s, t, se3.inv(before[t]) @ before[s])

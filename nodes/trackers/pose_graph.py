@@ -570,8 +570,8 @@ class PoseGraph(Processor):
         refined key-frame poses go out on `keyframe_poses`."""
         p = self.params
         self.refinement = graph_refinement.refine(
-            self.graph, self._refine_pair, self._optimise, p.refine_angle_deg, p.refine_rounds,
-            p.refine_min_move_deg,
+            self.graph, self._refine_pair, self._optimise, p.refine_angle_deg,
+            p.refine_pairs_per_keyframe, p.refine_rounds, p.refine_min_move_deg,
         )  # fmt: skip
         return [
             ("keyframe_poses", self._pose(k.seq, k.stamp, self.node_pose(k.index), k.gt_pose))

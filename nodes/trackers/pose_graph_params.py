@@ -189,3 +189,11 @@ class PoseGraphParams(Params):
         description="after the refinement, frames between key frames on the geodesic between "
         "their refined key frames, by time (off: the tracker's pose relative to its key frame)",
     )
+    # 3.2-5.6 pairs a key frame on every library target but the sphere, whose views all
+    # look alike to the graph (2,314 pairs for 139 key frames, 115 s of CPU)
+    refine_pairs_per_keyframe: float = Field(
+        6.0,
+        gt=0,
+        description="refinement: at most this many pairs per key frame, closest "
+        "viewing directions first [1]",
+    )
