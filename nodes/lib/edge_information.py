@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rvdslam.nodes.lib import degeneracy
+from rvdslam.nodes.lib import degeneracy, se3
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -66,3 +66,10 @@ def constrained_only(info_o3d: np.ndarray, weak: degeneracy.Constraint) -> np.nd
     floor = 1e-6 * max(float(np.linalg.eigvalsh(info)[-1]), 1e-12)
     kept = kept + floor * np.eye(6)
     return kept[np.ix_(O3D_ORDER, O3D_ORDER)]
+
+
+def keep_guess(T: np.ndarray, guess: np.ndarray, weak: degeneracy.Constraint) -> np.ndarray:
+    """`T` (an alignment T_target_source) where `weak` (about the target's cloud) says its data
+    constrains it, `guess` elsewhere: the correction of the guess, taken in the target's
+    frame where the information's points are, without its unconstrained components."""
+    return se3.exp(weak.project(se3.log(T @ se3.inv(guess)))) @ guess

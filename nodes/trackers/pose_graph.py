@@ -55,7 +55,12 @@ import numpy as np
 from rvdslam.nodes.lib import alignment, graph_refinement, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
-from rvdslam.nodes.lib.edge_information import constrained_only, constraint, edge_information
+from rvdslam.nodes.lib.edge_information import (
+    constrained_only,
+    constraint,
+    edge_information,
+    keep_guess,
+)
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.pose_graph_params import PoseGraphParams
 from rvdslam.runtime.node import Emitted, Processor
@@ -79,6 +84,7 @@ class KeyFrame:
     T_odom: np.ndarray  # the tracker's pose of it
     cloud: o3d.geometry.PointCloud  # camera frame, with normals, down-sampled
     travel_deg: float  # rotation from the first key frame, summed over key-frame steps [deg]
+    segment: int = 0  # tracked stretch it lies in: a lost frame starts the next
 
 
 @dataclass
@@ -130,6 +136,9 @@ class PoseGraph(Processor):
         self.edges_refined = 0
         self.edges_kept_tracker = 0
         self.unchecked: set[tuple[int, int]] = set()  # odometry edges ICP could not check
+        self.anchored: set[tuple[int, int]] = set()  # edges of an anchored tracker's poses
+        self.refined: set[tuple[int, int]] = set()  # odometry edges that took ICP's answer
+        self._segment = 0  # `KeyFrame.segment` of the next key frame
         self.process_s = 0.0
         # CPU of the calling thread: the wall rate under a loaded machine says little (ICP
         # runs on this thread, `open3d_serial`)
@@ -146,6 +155,7 @@ class PoseGraph(Processor):
         self.frames_in += 1
         T_odom = np.array(msg.pose, dtype=float)
         out: list[tuple[str, Any]] = []
+        self._segment += not msg.tracking_ok
         if msg.tracking_ok and self._is_keyframe(msg, T_odom):
             out += self._add_keyframe(msg, T_odom)
             self._tail = None
@@ -209,18 +219,21 @@ class PoseGraph(Processor):
             prev = self.keyframes[-1]
             step = np.degrees(se3.rotation_angle(se3.inv(prev.T_odom) @ T_odom))
             travel = prev.travel_deg + step
-        kf = KeyFrame(index, msg.seq, msg.stamp, msg.gt_pose, T_odom, cloud, travel)
+        kf = KeyFrame(index, msg.seq, msg.stamp, msg.gt_pose, T_odom, cloud, travel, self._segment)
         self._key_image = frame
         if index == 0:
             self.graph.nodes.append(registration().PoseGraphNode(T_odom.copy()))
         else:
             prev = self.keyframes[-1]
-            T_prev_kf = self._edge(kf, prev)
+            T_prev_kf, step_info = self._edge(kf, prev)
             self.graph.nodes.append(
                 registration().PoseGraphNode(self.node_pose(prev.index) @ T_prev_kf)
             )
             for older in self.keyframes[-1 - p.local_edges : -1]:
                 self._local_edge(kf, older)
+            if p.tracker_poses == "anchored":
+                for older in self.keyframes[max(0, index - p.anchored_edges) : -1]:
+                    self._anchored_edge(kf, older, step_info)
         self.keyframes.append(kf)
         out: list[tuple[str, Any]] = []
         if index > 0 and self._close_loops(kf):
@@ -242,8 +255,9 @@ class PoseGraph(Processor):
         return clouds.keyframe_cloud(frame, stride, p.voxel_size, p.depth_max, p.cloud_max_points)
 
     # --- edges ----------------------------------------------------------------------------
-    def _edge(self, kf: KeyFrame, prev: KeyFrame) -> np.ndarray:
-        """Add the odometry edge prev <- kf; returns T_prev_kf.
+    def _edge(self, kf: KeyFrame, prev: KeyFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Add the odometry edge prev <- kf; returns T_prev_kf and its information at full
+        weight.
 
         ICP's answer replaces the tracker's step only when it passes its gate and differs by
         more than `edge_agree_*`; an edge ICP could not check keeps the tracker's step with
@@ -257,15 +271,35 @@ class PoseGraph(Processor):
             if check.accepted and not self._agrees(check):
                 T, _ = self._constrained(check.T_target_source, guess, kf, prev)
                 self.edges_refined += 1
+                self.refined.add((kf.index, prev.index))
             elif not check.accepted:
                 weight = UNCHECKED_WEIGHT
                 self.unchecked.add((kf.index, prev.index))
                 self.edges_kept_tracker += 1
-        info = weight * edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
+        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
         self.graph.edges.append(
-            registration().PoseGraphEdge(kf.index, prev.index, T, info, uncertain=False)
+            registration().PoseGraphEdge(kf.index, prev.index, T, weight * info, uncertain=False)
         )
-        return T
+        return T, info
+
+    def _anchored_edge(self, kf: KeyFrame, older: KeyFrame, step_info: np.ndarray) -> None:
+        """An edge older <- kf carrying an anchored tracker's relative pose (`tracker_poses`),
+        unless tracking was lost between them: its information has the shape of the two
+        clouds' alignment (in `older`'s frame) and `anchored_weight` of the step edge's
+        size, whatever the span, since the tracker's error does not grow with it. The chain
+        of ICP edges keeps its better local steps; these bound what the chain accumulates."""
+        if older.segment != kf.segment:
+            return
+        p = self.params
+        T = se3.inv(older.T_odom) @ kf.T_odom
+        info = edge_information(kf.cloud, older.cloud, p.edge_max_dist[-1], T)
+        scale = np.linalg.eigvalsh(step_info)[-1] / np.linalg.eigvalsh(info)[-1]
+        self.graph.edges.append(
+            registration().PoseGraphEdge(
+                kf.index, older.index, T, p.anchored_weight * scale * info, uncertain=False
+            )
+        )
+        self.anchored.add((kf.index, older.index))
 
     def _constrained(
         self, T: np.ndarray, guess: np.ndarray, kf: KeyFrame, prev: KeyFrame
@@ -279,8 +313,7 @@ class PoseGraph(Processor):
         weak = constraint(info, prev.cloud, p.edge_degenerate_ratio)
         if not weak.degenerate:
             return T, info
-        T = se3.exp(weak.project(se3.log(T @ se3.inv(guess)))) @ guess
-        return T, constrained_only(info, weak)
+        return keep_guess(T, guess, weak), constrained_only(info, weak)
 
     def _agrees(self, check: Alignment) -> bool:
         """ICP's correction is within `edge_agree_*`: the tracker's step is kept."""
@@ -375,13 +408,9 @@ class PoseGraph(Processor):
                     check.reason,
                 )  # fmt: skip
                 continue
-            info = edge_information(
-                kf.cloud, other.cloud, self.params.loop_max_dist[-1], check.T_target_source
-            )
+            T, info = self._loop_edge(kf, other, check.T_target_source)
             self.graph.edges.append(
-                registration().PoseGraphEdge(
-                    kf.index, other.index, check.T_target_source, info, uncertain=True
-                )
+                registration().PoseGraphEdge(kf.index, other.index, T, info, uncertain=True)
             )
             self.loops.append((kf.index, other.index))
             added.append((kf.index, other.index))
@@ -396,6 +425,22 @@ class PoseGraph(Processor):
         for entry in accepted:
             entry["reverted"] = f"optimised graph bent an odometry edge by {worst:.1f} deg"
         return False
+
+    def _loop_edge(
+        self, kf: KeyFrame, other: KeyFrame, T: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """An accepted loop's pose and information. In the directions carrying less than
+        `loop_information_ratio` of the strongest's information an anchored tracker's
+        relative pose replaces ICP's (its error does not grow over the revolution; ICP's
+        there is the symmetric body's roll), and a chained tracker's loop says nothing."""
+        p = self.params
+        info = edge_information(kf.cloud, other.cloud, p.loop_max_dist[-1], T)
+        weak = constraint(info, other.cloud, p.loop_information_ratio)
+        if not weak.degenerate:
+            return T, info
+        if p.tracker_poses == "anchored":
+            return keep_guess(T, se3.inv(other.T_odom) @ kf.T_odom, weak), info
+        return T, constrained_only(info, weak)
 
     def verify_loop(self, kf: KeyFrame, other: KeyFrame) -> tuple[Alignment, dict[str, Any]]:
         """A loop is accepted only if ICP fits, its correction is within the odometry's
@@ -436,10 +481,17 @@ class PoseGraph(Processor):
 
     def _inconsistency_deg(self) -> float:
         """The largest rotation by which the optimised graph departs from an odometry edge,
-        counted only in the directions that edge's data constrains [deg]."""
+        counted only in the directions that edge's data constrains [deg]. With an anchored
+        tracker the edges carrying its poses are the reference (a refined step's ICP roll
+        is what they correct: on the upper stage, weighted 10 to 1 against the steps, they
+        bent refined steps beyond `loop_agree_deg` and all 11 right loops were taken back)."""
+        if self.params.tracker_poses == "anchored":
+            skip = self.unchecked | self.refined
+        else:
+            skip = self.unchecked | self.anchored
         worst = 0.0
         for e in self.graph.edges:
-            if e.uncertain or (e.source_node_id, e.target_node_id) in self.unchecked:
+            if e.uncertain or (e.source_node_id, e.target_node_id) in skip:
                 continue
             T = se3.inv(self.node_pose(e.target_node_id)) @ self.node_pose(e.source_node_id)
             delta = se3.log(se3.inv(np.array(e.transformation)) @ T)
@@ -600,6 +652,7 @@ class PoseGraph(Processor):
             "edges": len(self.graph.edges),
             "edges_refined": self.edges_refined,
             "edges_kept_tracker": self.edges_kept_tracker,
+            "edges_anchored": len(self.anchored),
             "frames_refined": self.frames_refined,
             "loop_checks": self.loop_checks,
             "loops_accepted": len(self.loops) + self.loops_pruned + self.loops_reverted,

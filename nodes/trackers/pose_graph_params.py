@@ -9,6 +9,8 @@ own noise instead of one 8 mm.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from rvdslam.runtime.node import Params
@@ -101,6 +103,29 @@ class PoseGraphParams(Params):
     local_edges: int = Field(
         2, ge=0, le=10, description="extra edges to the key frames before the previous [1]"
     )
+    # A frame-to-model tracker is measured against its fused model: its relative pose between
+    # key frames i and i+k has about the same error for any k. On the upper stage its pose
+    # stayed within 2 deg of the truth all revolution, while key-frame ICP edges that replaced
+    # its steps added up to 6.3 deg of roll (README, "Generalisation").
+    tracker_poses: Literal["chained", "anchored"] = Field(
+        "chained",
+        description="anchored: the tracker's poses do not accumulate error (frame to model, "
+        "model_tracker), and each key frame gets `anchored_edges` edges carrying them; "
+        "chained: frame to frame (difodo, kiss_icp, rgbd_odometry)",
+    )
+    anchored_edges: int = Field(
+        6,
+        ge=0,
+        le=20,
+        description="anchored tracker: edges from a new key frame to the key frames 2.."
+        "this many back, each the tracker's relative pose [1]",
+    )
+    anchored_weight: float = Field(
+        0.3,
+        ge=0,
+        description="anchored tracker: each such edge's information relative to a step "
+        "edge's (the same for every span: the error does not grow with it) [1]",
+    )
     loop_angle_deg: float = Field(
         25.0, gt=0, le=90, description="loop candidate: viewing directions within this [deg]"
     )
@@ -142,6 +167,17 @@ class PoseGraphParams(Params):
         lt=1,
         description="loop refused when its alignment's weakest direction carries less than "
         "this fraction of the strongest's information (ill-conditioned) [1]",
+    )
+    # The upper stage at 30 deg/s after the model tracker: the 11 accepted loops' errors lay
+    # almost all (1-5 mm of surface motion) in their weakest direction, roll, carrying
+    # 0.005-0.007 of the strongest's information (the next 0.07), and pulled the end of the
+    # revolution from the tracker's 0.29 deg to 0.44 deg.
+    loop_information_ratio: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="an accepted loop's information is kept only in directions carrying at "
+        "least this fraction of the strongest's; the odometry decides the others [1]",
     )
     loop_starts_deg: list[float] = Field(
         [-60.0, 60.0],
