@@ -56,11 +56,22 @@ def constrained_only(info_o3d: np.ndarray, weak: degeneracy.Constraint) -> np.nd
     """`info_o3d` (Open3D order) without its unconstrained eigen-directions (`weak`, from
     `constraint`), floored as in `edge_information`: an edge then says nothing where its data
     says nothing, and the other edges (the tracker's steps) decide there."""
+    return _directions(info_o3d, weak, weak.constrained)
+
+
+def unconstrained_only(info_o3d: np.ndarray, weak: degeneracy.Constraint) -> np.ndarray:
+    """The part of `info_o3d` in its unconstrained eigen-directions (`weak`), floored: what
+    another source of the same motion may claim where this alignment is weak."""
+    return _directions(info_o3d, weak, ~weak.constrained)
+
+
+def _directions(info_o3d: np.ndarray, weak: degeneracy.Constraint, keep: np.ndarray) -> np.ndarray:
+    """`info_o3d` in the eigen-directions `keep` of `weak` only, plus the usual floor."""
     info = info_o3d[np.ix_(O3D_ORDER, O3D_ORDER)]
     A = degeneracy.about_pivot(weak.pivot)  # the same pivot change as `analyse`
     s = np.array([1.0, 1.0, 1.0, weak.lever_m, weak.lever_m, weak.lever_m])
-    V = weak.vectors[:, weak.constrained]
-    H = (V * weak.values[weak.constrained]) @ V.T  # about the pivot, scaled
+    V = weak.vectors[:, keep]
+    H = (V * weak.values[keep]) @ V.T  # about the pivot, scaled
     M = s[:, None] * np.linalg.inv(A)  # a camera-frame delta in those coordinates
     kept = M.T @ H @ M
     floor = 1e-6 * max(float(np.linalg.eigvalsh(info)[-1]), 1e-12)

@@ -60,6 +60,7 @@ from rvdslam.nodes.lib.edge_information import (
     constraint,
     edge_information,
     keep_guess,
+    unconstrained_only,
 )
 from rvdslam.nodes.lib.messages import Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.pose_graph_params import PoseGraphParams
@@ -283,21 +284,25 @@ class PoseGraph(Processor):
         return T, info
 
     def _anchored_edge(self, kf: KeyFrame, older: KeyFrame, step_info: np.ndarray) -> None:
-        """An edge older <- kf carrying an anchored tracker's relative pose (`tracker_poses`),
-        unless tracking was lost between them: its information has the shape of the two
-        clouds' alignment (in `older`'s frame) and `anchored_weight` of the step edge's
-        size, whatever the span, since the tracker's error does not grow with it. The chain
-        of ICP edges keeps its better local steps; these bound what the chain accumulates."""
+        """An edge older <- kf carrying an anchored tracker's relative pose (`tracker_poses`)
+        in the directions where the two clouds' alignment is weak (below `anchored_ratio`
+        of the strongest: the upper stage's roll), with `anchored_weight` of the step edge's
+        information there whatever the span, since the tracker's error does not grow with
+        it; nothing where ICP is strong, nor across lost tracking. ICP's steps and the loops
+        decide the rest (at full rank these edges held the model tracker's own error in:
+        debris 8.8 -> 59.2 mm, geo 3.5 -> 11.6)."""
         if older.segment != kf.segment:
             return
         p = self.params
         T = se3.inv(older.T_odom) @ kf.T_odom
         info = edge_information(kf.cloud, older.cloud, p.edge_max_dist[-1], T)
+        weak = constraint(info, older.cloud, p.anchored_ratio)
+        if not weak.degenerate:
+            return
         scale = np.linalg.eigvalsh(step_info)[-1] / np.linalg.eigvalsh(info)[-1]
+        claim = p.anchored_weight * scale * unconstrained_only(info, weak)
         self.graph.edges.append(
-            registration().PoseGraphEdge(
-                kf.index, older.index, T, p.anchored_weight * scale * info, uncertain=False
-            )
+            registration().PoseGraphEdge(kf.index, older.index, T, claim, uncertain=False)
         )
         self.anchored.add((kf.index, older.index))
 
@@ -408,7 +413,8 @@ class PoseGraph(Processor):
                     check.reason,
                 )  # fmt: skip
                 continue
-            T, info = self._loop_edge(kf, other, check.T_target_source)
+            T = check.T_target_source
+            info = edge_information(kf.cloud, other.cloud, self.params.loop_max_dist[-1], T)
             self.graph.edges.append(
                 registration().PoseGraphEdge(kf.index, other.index, T, info, uncertain=True)
             )
@@ -425,22 +431,6 @@ class PoseGraph(Processor):
         for entry in accepted:
             entry["reverted"] = f"optimised graph bent an odometry edge by {worst:.1f} deg"
         return False
-
-    def _loop_edge(
-        self, kf: KeyFrame, other: KeyFrame, T: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """An accepted loop's pose and information. In the directions carrying less than
-        `loop_information_ratio` of the strongest's information an anchored tracker's
-        relative pose replaces ICP's (its error does not grow over the revolution; ICP's
-        there is the symmetric body's roll), and a chained tracker's loop says nothing."""
-        p = self.params
-        info = edge_information(kf.cloud, other.cloud, p.loop_max_dist[-1], T)
-        weak = constraint(info, other.cloud, p.loop_information_ratio)
-        if not weak.degenerate:
-            return T, info
-        if p.tracker_poses == "anchored":
-            return keep_guess(T, se3.inv(other.T_odom) @ kf.T_odom, weak), info
-        return T, constrained_only(info, weak)
 
     def verify_loop(self, kf: KeyFrame, other: KeyFrame) -> tuple[Alignment, dict[str, Any]]:
         """A loop is accepted only if ICP fits, its correction is within the odometry's
@@ -485,10 +475,9 @@ class PoseGraph(Processor):
         tracker the edges carrying its poses are the reference (a refined step's ICP roll
         is what they correct: on the upper stage, weighted 10 to 1 against the steps, they
         bent refined steps beyond `loop_agree_deg` and all 11 right loops were taken back)."""
+        skip = self.unchecked | self.anchored
         if self.params.tracker_poses == "anchored":
-            skip = self.unchecked | self.refined
-        else:
-            skip = self.unchecked | self.anchored
+            skip |= self.refined
         worst = 0.0
         for e in self.graph.edges:
             if e.uncertain or (e.source_node_id, e.target_node_id) in skip:

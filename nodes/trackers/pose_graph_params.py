@@ -106,7 +106,12 @@ class PoseGraphParams(Params):
     # A frame-to-model tracker is measured against its fused model: its relative pose between
     # key frames i and i+k has about the same error for any k. On the upper stage its pose
     # stayed within 2 deg of the truth all revolution, while key-frame ICP edges that replaced
-    # its steps added up to 6.3 deg of roll (README, "Generalisation").
+    # its steps added up to 6.3 deg of roll (README, "Generalisation"). Replayed on the
+    # model tracker's runs at 10 deg/s (`bench/pose_graph_replay.py`), chained -> anchored
+    # (12 edges at weight 10, in the directions below 0.02): upper_stage 44.2 -> 29.5 mm ATE
+    # (odometry 26.1), geo 3.5 -> 3.5, box_wing 5.8 -> 5.2, cubesat 14.2 -> 10.8, debris
+    # 8.8 -> 8.8; weight 3: upper_stage 34.5 mm. At full rank (every direction) weight 3 held
+    # the tracker's own error in (debris 59.2, geo 11.6 mm).
     tracker_poses: Literal["chained", "anchored"] = Field(
         "chained",
         description="anchored: the tracker's poses do not accumulate error (frame to model, "
@@ -114,14 +119,21 @@ class PoseGraphParams(Params):
         "chained: frame to frame (difodo, kiss_icp, rgbd_odometry)",
     )
     anchored_edges: int = Field(
-        6,
+        12,
         ge=0,
         le=20,
         description="anchored tracker: edges from a new key frame to the key frames 2.."
         "this many back, each the tracker's relative pose [1]",
     )
+    anchored_ratio: float = Field(
+        0.02,
+        ge=0,
+        lt=1,
+        description="anchored tracker: its edges claim the directions where the clouds' "
+        "alignment carries less than this fraction of the strongest's information [1]",
+    )
     anchored_weight: float = Field(
-        0.3,
+        10.0,
         ge=0,
         description="anchored tracker: each such edge's information relative to a step "
         "edge's (the same for every span: the error does not grow with it) [1]",
@@ -167,17 +179,6 @@ class PoseGraphParams(Params):
         lt=1,
         description="loop refused when its alignment's weakest direction carries less than "
         "this fraction of the strongest's information (ill-conditioned) [1]",
-    )
-    # The upper stage at 30 deg/s after the model tracker: the 11 accepted loops' errors lay
-    # almost all (1-5 mm of surface motion) in their weakest direction, roll, carrying
-    # 0.005-0.007 of the strongest's information (the next 0.07), and pulled the end of the
-    # revolution from the tracker's 0.29 deg to 0.44 deg.
-    loop_information_ratio: float = Field(
-        0.0,
-        ge=0,
-        lt=1,
-        description="an accepted loop's information is kept only in directions carrying at "
-        "least this fraction of the strongest's; the odometry decides the others [1]",
     )
     loop_starts_deg: list[float] = Field(
         [-60.0, 60.0],

@@ -1,0 +1,74 @@
+"""Issue 12: the pose graph never worse than the odometry it was given, on the hardest library
+target at a high spin rate - the upper stage (near-symmetric, its roll invisible end-on) at
+30 deg/s over one revolution (180 frames), real trackers, the shipped default graph's params
+(`graphs/default.yaml`: scenario, box filter, tracker, pose graph).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rvdslam.nodes.drivers.scenario import Scenario
+from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.lib import metrics
+from rvdslam.nodes.trackers.model_tracker import ModelTracker
+from rvdslam.nodes.trackers.pose_graph import PoseGraph
+
+DEFAULT = Path(__file__).resolve().parents[1] / "graphs" / "default.yaml"
+SPIN_DPS = 30.0
+
+
+def shipped(node: str) -> dict[str, Any]:
+    """The params of `node` in the default graph."""
+    return dict(yaml.safe_load(DEFAULT.read_text())["nodes"][node].get("params") or {})
+
+
+def errors(gt: np.ndarray, est: np.ndarray) -> tuple[float, float, float]:
+    """ATE RMSE [m] (SE(3) alignment, as the evaluator), end drift [m] and [deg]."""
+    drift = metrics.end_drift(gt, est)
+    return metrics.ate(gt, est, "se3").trans_m.rmse, drift.trans_m, drift.rot_deg
+
+
+def stage_run(tracker: Any, graph_params: dict[str, Any]) -> dict[str, Any]:
+    """One revolution of the upper stage through the box filter, `tracker` and the pose graph."""
+    camera = shipped("camera")
+    camera.pop("target_path", None)
+    camera.update(target="upper_stage", spin_rate_dps=SPIN_DPS, duration_deg=360.0)
+    scenario, box = Scenario(**camera), BoxFilter(**shipped("box"))
+    graph = PoseGraph(**graph_params)
+    gt, odom = [], []
+    for i in range(scenario.n_frames):
+        posed = dict(tracker.process("frames", box.process("frames", scenario.frame(i))["frames"]))
+        frame = posed["frames"]
+        assert frame.tracking_ok, f"frame {i} lost"
+        gt.append(frame.gt_pose)
+        odom.append(frame.pose)
+        graph.process("frames", frame)
+    final = np.array([m.T for port, m in graph.finish() if port == "trajectory"])
+    return {
+        "odometry": errors(np.array(gt), np.array(odom)),
+        "graph": errors(np.array(gt), final),
+        "summary": graph.summary(),
+    }
+
+
+def test_never_worse_than_its_odometry_on_the_spinning_stage() -> None:
+    """ATE and end drift (translation and rotation) of the pose graph's final trajectory are
+    no worse than the default tracker's own (the frame-to-model tracker, whose poses the
+    graph treats as anchored). Measured: odometry ATE 51.1 mm, end 16.3 mm / 0.29 deg; the
+    graph 49.6 mm, 8.3 mm / 0.24 deg, 11 loops. The graph of the previous round (chained
+    tracker poses) failed it: 24.7 mm, 15.5 mm / 0.44 deg, its loops' roll (the stage's
+    weakest direction) 0.2-0.9 deg wrong. RGB-D odometry does not hold it yet (ATE 32.3 ->
+    34.8 mm with the chained graph; end drift 106 mm / 2.81 deg -> 9.6 mm / 0.28 deg)."""
+    run = stage_run(ModelTracker(**shipped("tracker")), shipped("graph"))
+    (ate0, dt0, dr0), (ate1, dt1, dr1) = run["odometry"], run["graph"]
+    s = run["summary"]
+    print(f"odometry ATE {ate0 * 1e3:.1f} mm, end {dt0 * 1e3:.1f} mm / {dr0:.2f} deg;"
+          f" graph {ate1 * 1e3:.1f} mm, {dt1 * 1e3:.1f} mm / {dr1:.2f} deg;"
+          f" loops kept {s['loops_kept']}, reverted {s['loops_reverted']}")  # fmt: skip
+    assert s["loops_kept"] >= 1  # the revolution was closed, not merely left alone
+    assert ate1 <= ate0 and dt1 <= dt0 and dr1 <= dr0
