@@ -6,7 +6,7 @@
 # model) with the pose graph after it.
 #   rvdslam run graphs/default.yaml
 #   rvdslam run graphs/default.yaml --set camera.target=upper_stage  # another library target
-#   rvdslam run graphs/default.yaml --set tracker.type=kiss_icp --set graph.tracker_poses=chained
+#   rvdslam run graphs/default.yaml --set tracker.type=kiss_icp      # another tracker
 #   rvdslam run graphs/default.yaml --set camera.duration_deg=30     # a short arc
 # trajectory.txt, metrics.json and report.png hold the pose graph's final trajectory (sent at
 # the end of the stream); odometry.txt and metrics_odometry.json are the tracker's own.
@@ -30,10 +30,7 @@ nodes:
   graph:
     type: pose_graph
     inputs: {frames: tracker/frames}
-    # the model tracker's poses are anchored to its model (their error does not add up): the
-    # graph keeps them beside ICP's key-frame steps; with a frame-to-frame tracker
-    # (--set tracker.type=kiss_icp) add --set graph.tracker_poses=chained
-    params: {keyframe_deg: 5.0, loop_angle_deg: 25.0, tracker_poses: anchored}
+    params: {keyframe_deg: 5.0, loop_angle_deg: 25.0}
   mapper:
     type: keyframe_tsdf
     # lossless links even in a realtime run: a lost correction would leave the mesh inconsistent

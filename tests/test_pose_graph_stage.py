@@ -1,7 +1,7 @@
 """Issue 12: the pose graph never worse than the odometry it was given, on the hardest library
 target at a high spin rate - the upper stage (near-symmetric, its roll invisible end-on) at
-30 deg/s over one revolution (180 frames), real trackers, the shipped default graph's params
-(`graphs/default.yaml`: scenario, box filter, tracker, pose graph).
+30 deg/s over one revolution (180 frames), the real model tracker, the shipped default graph's
+params (`graphs/default.yaml`: scenario, box filter, tracker, pose graph).
 """
 
 from __future__ import annotations
@@ -58,12 +58,12 @@ def stage_run(tracker: Any, graph_params: dict[str, Any]) -> dict[str, Any]:
 
 def test_never_worse_than_its_odometry_on_the_spinning_stage() -> None:
     """ATE and end drift (translation and rotation) of the pose graph's final trajectory are
-    no worse than the default tracker's own (the frame-to-model tracker, whose poses the
-    graph treats as anchored). Measured: odometry ATE 51.1 mm, end 16.3 mm / 0.29 deg; the
-    graph 49.6 mm, 8.3 mm / 0.24 deg, 11 loops. The graph of the previous round (chained
-    tracker poses) failed it: 24.7 mm, 15.5 mm / 0.44 deg, its loops' roll (the stage's
-    weakest direction) 0.2-0.9 deg wrong. RGB-D odometry does not hold it yet (ATE 32.3 ->
-    34.8 mm with the chained graph; end drift 106 mm / 2.81 deg -> 9.6 mm / 0.28 deg)."""
+    no worse than the default tracker's own (the frame-to-model tracker). Measured with the
+    default graph (chained tracker poses, global refinement at the end): odometry ATE 51.1
+    mm, end 16.3 mm / 0.29 deg; graph 17.1 mm, 1.8 mm / 0.06 deg, 11 loops. Before the
+    refinement (bf98ddf's parent) the graph failed it: 24.7 mm, 15.5 mm / 0.44 deg, its
+    loops' roll (the stage's weakest direction) 0.2-0.9 deg wrong. RGB-D odometry did not
+    hold it then either (ATE 32.3 -> 34.8 mm; end 106 mm / 2.81 deg -> 9.6 mm / 0.28 deg)."""
     run = stage_run(ModelTracker(**shipped("tracker")), shipped("graph"))
     (ate0, dt0, dr0), (ate1, dt1, dr1) = run["odometry"], run["graph"]
     s = run["summary"]

@@ -107,8 +107,9 @@ class PoseGraphParams(Params):
     # key frames i and i+k has about the same error for any k. On the upper stage its pose
     # stayed within 2 deg of the truth all revolution, while key-frame ICP edges that replaced
     # its steps added up to 6.3 deg of roll (README, "Generalisation"). Replayed on the
-    # model tracker's runs at 10 deg/s (`bench/pose_graph_replay.py`), chained -> anchored
-    # (12 edges at weight 10, in the directions below 0.02): upper_stage 44.2 -> 29.5 mm ATE
+    # model tracker's runs at 10 deg/s before the global refinement existed
+    # (`bench/pose_graph_replay.py`), chained -> anchored (12 edges at weight 10, in the
+    # directions below 0.02): upper_stage 44.2 -> 29.5 mm ATE
     # (odometry 26.1), geo 3.5 -> 3.5, box_wing 5.8 -> 5.2, cubesat 14.2 -> 10.8, debris
     # 8.8 -> 8.8; weight 3: upper_stage 34.5 mm. At full rank (every direction) weight 3 held
     # the tracker's own error in (debris 59.2, geo 11.6 mm).
