@@ -82,15 +82,24 @@ def icp(
     guess: np.ndarray,
     distances: list[float],
     iterations: int = 30,
+    *,
+    generalized: bool = False,
 ) -> tuple[np.ndarray, float, float]:
-    """Point-to-plane ICP from `guess`, coarse to fine over `distances`, on one thread (so
-    repeatable): T_target_source, fitness and inlier RMSE of the finest level."""
+    """Point-to-plane ICP (`generalized`: plane-to-plane, Segal et al. 2009) from `guess`,
+    coarse to fine over `distances`, on one thread (so repeatable): T_target_source, fitness
+    and inlier RMSE of the finest level."""
     reg = registration()
+    estimation = (
+        reg.TransformationEstimationForGeneralizedICP()
+        if generalized
+        else reg.TransformationEstimationPointToPlane()
+    )
+    align = reg.registration_generalized_icp if generalized else reg.registration_icp
     T, r = guess, None
     with open3d_serial():
         for d in distances:
-            r = reg.registration_icp(
-                source, target, d, T, reg.TransformationEstimationPointToPlane(),
+            r = align(
+                source, target, d, T, estimation,
                 reg.ICPConvergenceCriteria(max_iteration=iterations),
             )  # fmt: skip
             T = np.array(r.transformation)

@@ -69,36 +69,6 @@ def view_pairs(
     return [(int(source[k]), int(target[k])) for k in keep]
 
 
-def gicp(
-    source: o3d.geometry.PointCloud,
-    target: o3d.geometry.PointCloud,
-    guess: np.ndarray,
-    distances: list[float],
-    iterations: int = 30,
-) -> tuple[np.ndarray, float, float]:
-    """Generalized ICP (Segal et al. 2009, Open3D's) from `guess`, coarse to fine over
-    `distances`, on one thread: T_target_source, fitness and inlier RMSE of the finest level.
-
-    Plane-to-plane rather than the stream's point-to-plane: on the cubesat's key-frame clouds
-    (1 cm voxels, about 1,800 points) started at the ground truth, point-to-plane ICP moved
-    pairs 15 deg apart by 0.56 deg on average, GICP by 0.17 (0.22 / 0.19 for neighbours).
-    """
-    from open3d.pipelines import registration as reg
-
-    from rvdslam.nodes.lib.serial import open3d_serial
-
-    T, r = guess, None
-    with open3d_serial():
-        for d in distances:
-            r = reg.registration_generalized_icp(
-                source, target, d, T, reg.TransformationEstimationForGeneralizedICP(),
-                reg.ICPConvergenceCriteria(max_iteration=iterations),
-            )  # fmt: skip
-            T = np.array(r.transformation)
-    assert r is not None, "no ICP distances"
-    return T, float(r.fitness), float(r.inlier_rmse)
-
-
 def _poses(graph: o3d.pipelines.registration.PoseGraph) -> list[np.ndarray]:
     return [np.array(n.pose) for n in graph.nodes]
 

@@ -624,10 +624,17 @@ class PoseGraph(Processor):
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """GICP of key frame `s` onto `t` from `guess`, gated as an edge and refused beyond
         `refine_max_correction_deg`; its answer and information where the data constrains
-        it (`_constrained`)."""
+        it (`_constrained`).
+
+        Plane-to-plane rather than the stream's point-to-plane: on the cubesat's key-frame
+        clouds (1 cm voxels, about 1,800 points) started at the ground truth, point-to-plane
+        ICP moved pairs 15 deg apart by 0.56 deg on average, GICP by 0.17 (0.22 / 0.19 for
+        neighbours)."""
         p = self.params
         src, dst = self.keyframes[s], self.keyframes[t]
-        T, fitness, rmse = graph_refinement.gicp(src.cloud, dst.cloud, guess, p.refine_max_dist)
+        T, fitness, rmse = alignment.icp(
+            src.cloud, dst.cloud, guess, p.refine_max_dist, generalized=True
+        )
         gate = self._edge_gate(dst.cloud, p.edge_rmse_sigmas)
         _, turn = alignment.correction(guess, T, alignment.centroid(src.cloud))
         if fitness < gate.min_fitness or rmse > gate.max_rmse or turn > p.refine_max_correction_deg:
