@@ -2,7 +2,7 @@
 trackers (the costly part of `bench/targets.py`).
 
     .venv/bin/python bench/pose_graph_replay.py runs/bench/targets/spin-10dps-360deg \
-        --set graph.tracker_anchored=true --jobs 2
+        --set graph.tracker_poses=anchored --jobs 2
 
 Per finished point of a `bench/targets.py` sweep folder: the scenario and box filter of its
 resolved `graph.yaml` render the frames again (deterministic), its `odometry.txt` is the
@@ -62,7 +62,7 @@ def replay(point: Path, overrides: dict[str, Any]) -> dict[str, Any]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("sweep", type=Path, help="a bench/targets.py sweep folder (has points/)")
     ap.add_argument("--set", action="append", default=[], help="graph.PARAM=VALUE (YAML)")
     ap.add_argument("--only", default="", help="comma-separated substrings of point names")
