@@ -51,17 +51,6 @@ class NodeContext:
     # lends the arrays of a message to emit, or None (`Outlet.lend`); set by the runtime
     lender: Callable[[str, dict[str, Any]], dict[str, Any] | None] | None = None
 
-    def loan(self, port: str, **arrays: tuple[tuple[int, ...], Any]) -> dict[str, Any]:
-        """Arrays (name=(shape, dtype)) to fill for the next message on output `port`: in
-        shared memory when it goes to another process of this host, so sending it copies
-        nothing; plain uninitialised arrays otherwise (a node built in code)."""
-        lent = self.lender(port, arrays) if self.lender is not None else None
-        if lent is not None:
-            return lent
-        import numpy as np
-
-        return {k: np.empty(shape, dtype) for k, (shape, dtype) in arrays.items()}
-
     def in_loan(self, port: str, **arrays: Any) -> dict[str, Any]:
         """`arrays` (name=array or None) for a message on `port`, copied into a loan when one
         is lent (then the copy is made here, before a paced source's wait, not in the send),
