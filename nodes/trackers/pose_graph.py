@@ -134,8 +134,6 @@ class PoseGraph(Processor):
         self.loops_reverted = 0
         self.loop_log: list[dict[str, Any]] = []  # every loop check with its evidence
         self.optimisations = 0
-        self.edges_refined = 0
-        self.edges_kept_tracker = 0
         self.unchecked: set[tuple[int, int]] = set()  # odometry edges ICP could not check
         self.anchored: set[tuple[int, int]] = set()  # edges of an anchored tracker's poses
         self.refined: set[tuple[int, int]] = set()  # odometry edges that took ICP's answer
@@ -271,12 +269,10 @@ class PoseGraph(Processor):
             check = self.align(kf, prev, guess, p.edge_max_dist)
             if check.accepted and not self._agrees(check):
                 T, _ = self._constrained(check.T_target_source, guess, kf, prev)
-                self.edges_refined += 1
                 self.refined.add((kf.index, prev.index))
             elif not check.accepted:
                 weight = UNCHECKED_WEIGHT
                 self.unchecked.add((kf.index, prev.index))
-                self.edges_kept_tracker += 1
         info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
         self.graph.edges.append(
             registration().PoseGraphEdge(kf.index, prev.index, T, weight * info, uncertain=False)
@@ -646,8 +642,8 @@ class PoseGraph(Processor):
         return {
             "keyframes": len(self.keyframes),
             "edges": len(self.graph.edges),
-            "edges_refined": self.edges_refined,
-            "edges_kept_tracker": self.edges_kept_tracker,
+            "edges_refined": len(self.refined),
+            "edges_kept_tracker": len(self.unchecked),
             "edges_anchored": len(self.anchored),
             "frames_refined": self.frames_refined,
             "loop_checks": self.loop_checks,
