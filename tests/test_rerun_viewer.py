@@ -141,6 +141,41 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
     assert {"/world", "/world/origin", "/plots/rate_hz/tracker"} <= static  # + series names
 
 
+def test_periodic_flush_on_its_clock_and_the_file_still_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A flush starts every `flush_every_s` of the node's clock (a stream never flushed holds
+    every logged image to the end), without waiting for it; and a recording flushed that way
+    after every message reads back with every row."""
+    clock = [100.0]
+    monkeypatch.setattr("rvdslam.nodes.sinks.rerun_viewer.time.monotonic", lambda: clock[0])
+    node = RerunViewer(context=NodeContext(name="viewer", out_dir=tmp_path), flush_every_s=1.0)
+    started: list[float] = []
+    real_flush = node.rec.flush
+
+    def counted(timeout_sec: float = 0.0) -> None:
+        started.append(timeout_sec)
+        real_flush(timeout_sec=timeout_sec)
+
+    monkeypatch.setattr(node.rec, "flush", counted)
+    for k in range(10):  # 0.4 s a message: flushes at 1.2, 2.4, 3.6 s after the start
+        clock[0] += 0.4
+        node.process("poses", Pose(seq=k, stamp=k / 30, T=se3.make(t=[k / 10, 0.0, 0.0])))
+    assert started == [0.0, 0.0, 0.0]  # started, not waited for
+    monkeypatch.setattr(node.rec, "flush", real_flush)
+    node.finish()
+    node.close()
+
+    flushed = tmp_path / "every"
+    node = RerunViewer(context=NodeContext(name="viewer", out_dir=flushed), flush_every_s=1e-9)
+    for k in range(40):
+        clock[0] += 1.0
+        node.process("poses", Pose(seq=k, stamp=k / 30, T=se3.make(t=[k / 10, 0.0, 0.0])))
+    node.finish()
+    node.close()
+    assert rows_per_entity(flushed / "viewer.rrd")["/world/camera"] == 40
+
+
 def test_logged_values_survive(tmp_path: Path) -> None:
     _, path = run(tmp_path)
     store = rr.chunk.RrdReader(path).stream().collect()
