@@ -16,6 +16,7 @@ from rvdslam.nodes.filters.box_filter import BoxFilter
 from rvdslam.nodes.lib import metrics, se3
 from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
 from rvdslam.nodes.trackers.model_tracker import ModelTracker
+from rvdslam.runtime.node import NodeContext
 
 from .conftest import REDKITCHEN, REPO
 
@@ -118,6 +119,24 @@ def test_kitchen_accuracy(kitchen: list[RGBDFrame], case: str) -> None:
     )
     assert ate < ate_max and rpe_t < rpe_t_max and drift < drift_max
     assert tracker.summary()["frames_fused"] == 17  # every 3rd of 50 (auto at 640 wide)
+
+
+def test_colour_fused_only_when_the_mesh_is_read(arc: list[RGBDFrame]) -> None:
+    """Tracking is on depth: a tracker whose `mesh` nobody reads (the default graph's) fuses
+    no colour and tracks the same, and one whose mesh is read gives it coloured."""
+
+    def tracker(*read: str) -> ModelTracker:
+        context = NodeContext(read_outputs=frozenset(("poses", "frames", *read)))
+        return ModelTracker(method="difodo", block_resolution=8, context=context)
+
+    depth_only, coloured = tracker(), tracker("mesh")
+    assert not depth_only.volume.color and coloured.volume.color
+    a, _ = run(depth_only, arc[:10])
+    b, _ = run(coloured, arc[:10])
+    np.testing.assert_allclose([p.T for p in a], [p.T for p in b], atol=1e-9)
+    mesh = coloured.finish()
+    assert mesh is not None and mesh["mesh"].colors is not None
+    assert depth_only.finish() is None  # no reader: no mesh
 
 
 def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:

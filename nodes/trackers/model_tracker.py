@@ -211,7 +211,13 @@ class ModelTracker(Tracker):
 
         super().setup()
         p = self.params
-        self.volume = TsdfVolume.from_params(p)
+        # Colour serves the mesh only (tracking is on depth), so it is fused only if some
+        # node reads `mesh`; the default graph's mesh is the key-frame TSDF's. On redkitchen-50
+        # (5 mm voxels, auto 4/3, load 15 on 2 cores) fusing it cost 67-77 of the tracker's
+        # 92-103 ms of CPU a frame, depth only 33-34 of 58 ms (`bench.model_tracker` runs
+        # depth only, which is why the pipeline's tracker cost more than the bench's).
+        colour = p.color and self.ctx.is_read("mesh")
+        self.volume = TsdfVolume.from_params(p.model_copy(update={"color": colour}))
         self.velocity = np.eye(4)  # last accepted frame-to-frame motion
         self.criteria = [_odometry.OdometryConvergenceCriteria(n) for n in p.icp_iterations]
         self.loss = _odometry.OdometryLossParams(
@@ -388,7 +394,7 @@ class ModelTracker(Tracker):
         t0 = time.thread_time()
         # Fusing the window is fusing the frame: voxels outside it project onto no depth.
         w = motion.pending
-        color = frame.color if self.params.color else None
+        color = frame.color if self.volume.color else None
         if color is not None and color.shape[:2] == frame.depth.shape:
             color = w.crop(color)
         elif color is not None:  # colour of another size: fuse the whole frame
