@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 # the real Kinect frames with ground truth, where CI lays the shared data: beside the checkout
-REDKITCHEN = REPO.parent / "shared" / "data" / "redkitchen-50"
+# (RVDSLAM_DATA elsewhere, e.g. for a git worktree that is not beside it)
+REDKITCHEN = Path(os.environ.get("RVDSLAM_DATA", REPO.parent / "shared" / "data")) / "redkitchen-50"
 if str(REPO) not in sys.path:  # benches import the test nodes and data helpers
     sys.path.insert(0, str(REPO))
 

@@ -29,6 +29,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -89,22 +90,28 @@ def open3d_slam(frames: list[RGBDFrame], a: argparse.Namespace) -> list[np.ndarr
     return poses
 
 
-def node_runner(
-    make: Callable[[], object],
-) -> Callable[[list[RGBDFrame], argparse.Namespace], list]:
-    def run(frames: list[RGBDFrame], a: argparse.Namespace) -> list[np.ndarray]:
+# frames, options -> each frame's pose, and CPU per frame of each phase the tracker times [ms]
+Runner = Callable[[list[RGBDFrame], argparse.Namespace], tuple[list[np.ndarray], dict[str, float]]]
+
+
+def node_runner(make: Callable[[], Any]) -> Runner:
+    def run(frames: list[RGBDFrame], a: argparse.Namespace) -> tuple[list[np.ndarray], dict]:
         tracker = make()
         poses = []
         for f in frames:
             out = tracker.process("frames", f)
             pose = dict(out)["poses"]
             poses.append(pose.T)
-        return poses
+        summary = tracker.summary()
+        phases = {
+            k.removesuffix("_ms_mean"): v for k, v in summary.items() if k.endswith("_ms_mean")
+        }
+        return poses, phases
 
     return run
 
 
-def trackers(a: argparse.Namespace) -> dict[str, Callable]:
+def trackers(a: argparse.Namespace) -> dict[str, Runner]:
     volume = {
         "voxel_size": a.voxel,
         "block_resolution": a.block_resolution,
@@ -121,7 +128,7 @@ def trackers(a: argparse.Namespace) -> dict[str, Callable]:
         return tracker
 
     return {
-        "open3d_slam": open3d_slam,
+        "open3d_slam": lambda frames, a: (open3d_slam(frames, a), {}),
         "model_tracker_icp_before": node_runner(lambda: old("icp")),
         "model_tracker_icp": node_runner(lambda: ModelTracker(method="icp", **volume)),
         "model_tracker_difodo_before": node_runner(lambda: old("difodo")),
@@ -157,7 +164,8 @@ def main() -> None:
                 continue
             run(frames[:2], a)  # warm-up (numba kernels, Open3D allocations)
             t0, c0 = time.perf_counter(), time.process_time()
-            est = np.array(run(frames, a))
+            poses, phases = run(frames, a)
+            est = np.array(poses)
             hz = len(frames) / (time.process_time() - c0)
             hz_wall = len(frames) / (time.perf_counter() - t0)
             ate = metrics.ate(ref, est).trans_m.rmse
@@ -176,6 +184,8 @@ def main() -> None:
             goal = "15 Hz" if name.startswith("model_tracker") else None
             figure(f"{tag}.rate", hz, "Hz", hz / peer["hz"] if vs else None, vs, goal)
             figure(f"{tag}.rate_wall", hz_wall, "Hz")
+            for phase, ms in phases.items():  # CPU of the tracking thread per frame
+                figure(f"{tag}.{phase}_cpu", ms, "ms")
         print(f"# load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
 
 

@@ -4,9 +4,10 @@ trackers (the costly part of `bench/targets.py`).
     .venv/bin/python bench/pose_graph_replay.py runs/bench/targets/spin-10dps-360deg \
         --set graph.tracker_poses=anchored --jobs 2
 
-Per finished point of a `bench/targets.py` sweep folder: the scenario and box filter of its
-resolved `graph.yaml` render the frames again (deterministic), its `odometry.txt` is the
-tracker's pose of each frame (a frame missing there was lost), and the pose graph with the
+Per finished point of a `bench/targets.py` sweep folder (or one run folder): the scenario (or
+`tum_reader`: the real frames) and box filter of its resolved `graph.yaml` give the frames
+again (deterministic), its `odometry.txt` is the tracker's pose of each frame (a frame
+missing there was lost), and the pose graph with the
 point's params plus `--set graph.PARAM=VALUE` runs over them. Prints ATE and end drift of the
 odometry and of the graph, per point, as `bench/targets.py` does (SE(3) alignment).
 """
@@ -30,20 +31,23 @@ from bench.figures import figure  # noqa: E402
 def replay(point: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """The pose graph of `point`'s graph (params plus `overrides`) on its odometry."""
     from rvdslam.nodes.drivers.scenario import Scenario
+    from rvdslam.nodes.drivers.tum_reader import TumReader
     from rvdslam.nodes.filters.box_filter import BoxFilter
     from rvdslam.nodes.lib import metrics, tum
     from rvdslam.nodes.lib.messages import PosedFrame
     from rvdslam.nodes.trackers.pose_graph import PoseGraph
 
     nodes = yaml.safe_load((point / "graph.yaml").read_text())["nodes"]
-    scenario = Scenario(**nodes["camera"].get("params", {}))
+    camera, real = nodes["camera"], nodes["camera"]["type"] == "tum_reader"
+    source = (TumReader if real else Scenario)(**camera.get("params", {}))
+    read = source.read_frame if real else source.frame
     box = BoxFilter(**nodes["box"].get("params", {}))
     graph = PoseGraph(**{**nodes["graph"].get("params", {}), **overrides})
     stamps, poses = tum.read_trajectory(point / "odometry.txt")
     odometry = {round(float(s), 4): T for s, T in zip(stamps, poses, strict=True)}
     gt, odom, T = [], [], np.eye(4)
-    for i in range(scenario.n_frames):
-        frame = box.process("frames", scenario.frame(i))["frames"]
+    for i in range(source.length()):
+        frame = box.process("frames", read(i))["frames"]
         ok = round(frame.stamp, 4) in odometry
         T = odometry.get(round(frame.stamp, 4), T)
         if ok:
@@ -63,7 +67,9 @@ def replay(point: Path, overrides: dict[str, Any]) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
-    ap.add_argument("sweep", type=Path, help="a bench/targets.py sweep folder (has points/)")
+    ap.add_argument(
+        "sweep", type=Path, help="a bench/targets.py sweep folder (has points/) or a run"
+    )
     ap.add_argument("--set", action="append", default=[], help="graph.PARAM=VALUE (YAML)")
     ap.add_argument("--only", default="", help="comma-separated substrings of point names")
     ap.add_argument("--jobs", type=int, default=1)
@@ -74,7 +80,8 @@ def main() -> None:
         if not key.startswith("graph.") or not _:
             raise SystemExit(f"--set {s!r}: expected graph.PARAM=VALUE")
         overrides[key.removeprefix("graph.")] = yaml.safe_load(value)
-    points = sorted(p.parent for p in args.sweep.glob("points/*/odometry.txt"))
+    runs = [args.sweep] if (args.sweep / "odometry.txt").is_file() else []
+    points = runs or sorted(p.parent for p in args.sweep.glob("points/*/odometry.txt"))
     only = [o for o in args.only.split(",") if o]
     points = [p for p in points if not only or any(o in p.name for o in only)]
     with ProcessPoolExecutor(args.jobs) as pool:

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+DATA = Path(os.environ.get("RVDSLAM_DATA", REPO.parent / "shared" / "data"))  # as bench/figures
 REDKITCHEN = DATA / "redkitchen-50"
 CLI = [sys.executable, "-m", "rvdslam.runtime.cli"]
 
