@@ -5,21 +5,25 @@ Per case: frames the camera sent that the tracker never took (dropped on its inp
 filter's before it), the tracker's capture-to-pose latency (p50, p99; goal p99 under two frame
 periods), the pose graph's corrections (loops accepted, kept, optimisations; realtime and
 lossless), and the ATE of the realtime run against the lossless one (goal: within 10 %). Each
-case runs realtime twice, interleaved: the camera in a process of its own (as a device's driver
-runs outside the pipeline's interpreter: the scenario's renderer then takes no GIL from the
-tracker, its frames cross in shared memory) and in the pipeline's process (`--camera apart`
-or `inside` for one of them). At load 15-36 on the 2 cores the camera apart dropped more in
-every case (README, "Real time, the default graph"): a quiet machine decides.
+case runs realtime in three layouts, interleaved: the camera in a process of its own (as a
+device's driver runs outside the pipeline's interpreter: the scenario's renderer then takes no
+GIL from the tracker, its frames cross in shared memory), the camera in the pipeline's process,
+and the tracker (with the box filter) in a process of its own beside the camera's (`--camera`
+picks one or two of them). A run counts only where the camera held its rate: one that runs
+late is a slower camera, and its drops are those of a slower camera.
 
 And what explains the drops and the latency: how long the source waited for the graph to
-settle its first frame (the warm-up, outside the clock), how far it fell behind its clock (a
-camera that runs late hides drops), the tracker's time per frame against the frame period, where the box filter's and the tracker's time per frame went (queued before the
-node took it, on a core, waiting for a core, blocked: the GIL), the CPU time of the run and
-the machine's load average (a shared machine's drops are upper bounds).
+settle its first frame (the warm-up, outside the clock), how far it fell behind its clock and
+the rate it held, the tracker's time per frame against the frame period, where the box
+filter's and the tracker's time per frame went (queued before the node took it, on a core,
+waiting for a core, blocked: the GIL), how much of a core each process's nodes need at the
+rate (one GIL per process), the CPU time of the run and the machine's load average (a shared
+machine's drops are upper bounds).
 
     python -m bench.realtime [--graph graphs/default.yaml] [--deg 30] [--viewer]
                              [--set tracker.type=model_tracker ...] [--cases TEXT]
-                             [--camera apart|inside|both] [--variant LABEL:SETS] [--repeat N]
+                             [--camera apart|inside|tracker|both|all] [--variant LABEL:SETS]
+                             [--repeat N]
 """
 
 from __future__ import annotations
@@ -64,6 +68,17 @@ CASES: list[tuple[str, float, list[str]]] = [
 # cross in shared memory (runtime/shm.py)
 CAMERA_APART = ("camera apart", ["camera.process=sensor"])
 CAMERA_INSIDE = ("camera inside", [])
+# and the tracker (with the box filter before it) in a process of its own too: the nodes of the
+# pipeline's process need 0.75 of a core at 30 Hz, the tracker 0.53 of it, and they share one
+# GIL (`... nodes need` figures: scenario 30 Hz, load 11-15)
+TRACKER_APART = ("tracker apart", [*CAMERA_APART[1], "box.process=track", "tracker.process=track"])
+LAYOUTS = {
+    "apart": [CAMERA_APART],
+    "inside": [CAMERA_INSIDE],
+    "tracker": [TRACKER_APART],
+    "both": [CAMERA_APART, CAMERA_INSIDE],
+    "all": [CAMERA_APART, CAMERA_INSIDE, TRACKER_APART],
+}
 
 
 def run(graph: Path, overrides: list[str], mode: str, out: Path) -> dict[str, Any]:
@@ -155,6 +170,7 @@ def cause_figures(case: str, rate: float, rt: dict[str, Any]) -> None:
         figure(f"{case}: first frame settled (warm-up)", camera["primed_s"], "s")
     if camera.get("behind_max_s") is not None:  # frames it could not read in time: not drops
         figure(f"{case}: camera behind its clock (max)", camera["behind_max_s"], "s")
+    figure(f"{case}: camera rate held", camera_rate(camera), "Hz", goal=f">= {0.99 * rate:.3g} Hz")
     busy_ms = 1000 * tracker["busy_s"] / max(tracker["in"], 1)
     period = f"< {1000 / rate:.0f} ms (one frame)"
     figure(f"{case}: tracker time per frame", busy_ms, "ms", goal=period)
@@ -163,6 +179,32 @@ def cause_figures(case: str, rate: float, rt: dict[str, Any]) -> None:
             latency_split(case, name, rt["nodes"][name])
     figure(f"{case}: CPU time of the realtime run", rt["cpu_s"], "s")
     figure(f"{case}: load average (1 min)", os.getloadavg()[0], "")
+
+
+def camera_rate(camera: dict[str, Any]) -> float:
+    """The rate the camera kept from its second frame on (the first primes the graph, outside
+    the clock). A camera that runs late sends fewer frames a second than its rate: its drop
+    figure is then that of a slower camera (inside at 30 Hz, quiet: 10.8 s late on a 15 s arc,
+    README)."""
+    span = camera["last_at"] - camera["first_at"] - (camera.get("primed_s") or 0.0)
+    return (camera["out"] - 1) / span if span > 0 else 0.0
+
+
+def interpreter_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, Any]) -> None:
+    """How much of a core each process's nodes need at the camera's rate: their CPU per frame in
+    the lossless run (every frame through every node; CPU time barely depends on the machine's
+    load) times the rate, grouped by the realtime run's processes. A process's Python threads
+    share one GIL, so near 1 its nodes queue behind each other on any number of cores. Sources
+    are not counted (summary.json times `process` only): the scenario's renderer adds about
+    13 ms a frame to the process it runs in (`python -m bench.sources`)."""
+    sent = max(ll["nodes"]["camera"]["out"], 1)
+    need: dict[str, float] = {}
+    for name, node in ll["nodes"].items():
+        if node["cpu_s"] > 0:
+            process = rt["nodes"].get(name, {}).get("process") or "main"
+            need[process] = need.get(process, 0.0) + node["cpu_s"] / sent * rate
+    for process, cores in sorted(need.items()):
+        figure(f"{case}: {process} process's nodes need", cores, "cores", goal="< 1 (one GIL)")
 
 
 def latency_split(case: str, name: str, node: dict[str, Any]) -> None:
@@ -201,14 +243,13 @@ def main() -> None:
                     rt = run(graph, [*sets, *extra], "realtime", Path(tmp) / f"rt{i}-{label}-{k}")
                     tracker_figures(name, rate, rt, ll)
                     cause_figures(name, rate, rt)
+                    interpreter_figures(name, rate, rt, ll)
             loop_figures(f"{case}, lossless", ll)
 
 
 def chosen_variants(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     """The realtime runs of each case: (label, extra --set lines)."""
-    camera = {"apart": [CAMERA_APART], "inside": [CAMERA_INSIDE]}
-    camera["both"] = [CAMERA_APART, CAMERA_INSIDE]
-    variants = list(camera[args.camera])
+    variants = list(LAYOUTS[args.camera])
     for v in args.variant:
         label, _, sets = v.partition(":")
         if not label or not sets:
@@ -231,10 +272,11 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--redkitchen", type=Path, default=REDKITCHEN, help="its recording folder")
     ap.add_argument(
         "--camera",
-        choices=("apart", "inside", "both"),
-        default="both",
+        choices=tuple(LAYOUTS),
+        default="all",
         help="realtime runs with the camera in a process of its own (as a device's driver), "
-        "in the pipeline's, or both, interleaved (default)",
+        "in the pipeline's, the tracker apart too, both camera layouts or all three, "
+        "interleaved (default)",
     )
     ap.add_argument(
         "--variant",
