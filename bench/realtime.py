@@ -187,7 +187,7 @@ def camera_rate(camera: dict[str, Any]) -> float:
     figure is then that of a slower camera (inside at 30 Hz, quiet: 10.8 s late on a 15 s arc,
     README)."""
     span = camera["last_at"] - camera["first_at"] - (camera.get("primed_s") or 0.0)
-    return (camera["out"] - 1) / span if span > 0 else 0.0
+    return (camera["out"] - 2) / span if span > 0 else 0.0  # intervals from the second frame
 
 
 def interpreter_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, Any]) -> None:
