@@ -9,7 +9,9 @@ each frame over (`callback`), with `send` copying the frame into a slot (`copy`)
 memory left out (`bytes`: the whole payload through Zenoh), and raw Zenoh: a bytes put of the
 same frame, its callback copying the payload out (zenoh-python has no buffer view), no codec,
 no screen and no hand-off to a node's thread. CPU time of both processes while streaming is
-reported per frame (dora-rs: its source, sink and daemon).
+reported per frame (dora-rs: its source, sink and daemon), and for rvdslam and raw Zenoh the
+voluntary context switches of both processes per frame (each a thread woken: on a quiet
+machine the wake-ups of idle cores, not the work, are most of a hop).
 
     python -m bench.transport [--messages N] [--no-peer]
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -55,7 +58,7 @@ while not pub.matching_status.matching if payload == "raw" else not out.matched(
 time.sleep(0.2)
 frame = RGBDFrame(depth=np.ones((424, 512), np.uint16), color=np.ones((424, 512, 3), np.uint8))
 raw = bytes(frame.depth.nbytes + frame.color.nbytes)
-cpu = time.process_time()
+cpu, switches = time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw
 for i in range(n):
     if payload == "raw":
         pub.put(raw, attachment=json.dumps([i, time.time()]).encode())
@@ -68,6 +71,7 @@ for i in range(n):
     if period:
         time.sleep(period)
 cpu = time.process_time() - cpu
+switches = resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw - switches
 if payload == "raw":
     pub.put(b"", attachment=b"[-1, 0]")
 else:
@@ -75,7 +79,7 @@ else:
 time.sleep(0.5)
 if payload != "raw" and out.slots is not None:
     print(json.dumps(out.slots.stats), flush=True)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, cpu, flush=True)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, cpu, switches, flush=True)
 s.close()
 """
 
@@ -177,7 +181,7 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
     stop = threading.Event()
     watcher = threading.Thread(target=_watch_rss, args=(stop, peak))
     watcher.start()
-    cpu = time.process_time()
+    cpu, switches = time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw
     if payload == "raw":
         done.wait(n * period + 60)
         sub.undeclare()
@@ -186,16 +190,18 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
         lat, seqs, span = receive_all(group, delay)
         inlet.close()
     cpu = time.process_time() - cpu
+    switches = resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw - switches
     stop.set()
     watcher.join()
     lines = pub.communicate()[0].splitlines()
-    producer_mb, producer_cpu = (float(v) for v in lines[-1].split())
+    producer_mb, producer_cpu, producer_switches = (float(v) for v in lines[-1].split())
     session.close()
     return {
         "lat": lat,
         "seqs": seqs,
         "span": span,
         "cpu_s": cpu + producer_cpu,  # both processes while streaming
+        "switches": switches + producer_switches,  # threads that went to sleep: wake-ups
         "rss_mb": peak.get("rss", float("nan")),
         "producer_rss_mb": producer_mb,
         "slots": json.loads(lines[-2]) if len(lines) > 1 else {},  # what went in shared memory
@@ -250,6 +256,9 @@ def compare(n: int, warmup: int = 10) -> None:
         ("raw Zenoh", floor),
     ):
         figure(f"  CPU per 30 Hz frame, {name}", res["cpu_ms"], "ms")
+    for name, res in (("rvdslam", ours), ("rvdslam callback", handed), ("raw Zenoh", floor)):
+        # threads that went to sleep and were woken: on an idle machine each costs a wake-up
+        figure(f"  voluntary context switches per 30 Hz frame, {name}", res["wakeups"], "")
     ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
     gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
     figure("throughput, 2 processes", gb[0], "GB/s", gb[0] / gb[1], "dora-rs")
@@ -268,16 +277,20 @@ def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
     from bench import dora_peer
 
     runs = ("rvdslam", "callback", "copy", "bytes", "raw", "dora")
-    pooled: dict[str, dict] = {r: {"lat": [], "cpu": 0.0, "frames": 0, "in_slots": 0} for r in runs}
+    pooled: dict[str, dict] = {
+        r: {"lat": [], "cpu": 0.0, "frames": 0, "in_slots": 0, "switches": 0.0} for r in runs
+    }
     for _ in range(rounds):
         for r in runs:
             res = dora_peer.run(n, 1 / 30) if r == "dora" else hop(True, n, 1 / 30, payload=r)
             pooled[r]["lat"] += [x * 1000 for x in res["lat"][warmup:]]
             pooled[r]["cpu"] += res.get("cpu_s", float("nan"))
+            pooled[r]["switches"] += res.get("switches", float("nan"))
             pooled[r]["frames"] += n
             pooled[r]["in_slots"] += res.get("slots", {}).get("in_slots", 0)
     for r in runs:
         pooled[r]["cpu_ms"] = pooled[r]["cpu"] / pooled[r]["frames"] * 1000
+        pooled[r]["wakeups"] = pooled[r]["switches"] / pooled[r]["frames"]
     return [pooled[r] for r in runs]
 
 
