@@ -62,6 +62,7 @@ def replay(point: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         out[lane] = (metrics.ate(np.array(gt), np.array(est), "se3").trans_m.rmse, drift)
     s = graph.summary()
     out["loops"] = (s["loops_kept"], s["loops_reverted"], s["keyframes"])
+    out["prior"] = s["motion_prior"]
     return out
 
 
@@ -94,6 +95,7 @@ def main() -> None:
             figure(f"{name}.end_drift", drift.trans_m * 1e3, "mm")
             figure(f"{name}.end_drift_rot", drift.rot_deg, "deg")
         print(f"#   loops kept / reverted / key frames: {r['loops']}", flush=True)
+        print(f"#   motion prior: {r['prior']}", flush=True)
 
 
 if __name__ == "__main__":

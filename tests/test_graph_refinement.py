@@ -29,7 +29,7 @@ BIAS = se3.exp(np.array([4e-4, -3e-4, 3e-4, 3e-4, 4e-4, -2e-4]))
 def runs() -> dict:
     scenario = Scenario(spin_rate_dps=54.0, frames=FRAMES)
     box = BoxFilter(u_min=40, u_max=450, v_min=100, v_max=380, z_max=2.3)
-    graphs = {"off": PoseGraph(refine_graph=False), "on": PoseGraph()}
+    graphs = {"off": PoseGraph(refine_graph=False, motion_prior=False), "on": PoseGraph()}
     rng = np.random.default_rng(0)
     gt, T_odom, prev = [], np.eye(4), None
     for i in range(FRAMES):
@@ -72,8 +72,9 @@ def test_refinement_brings_the_key_frames_and_the_trajectory_closer(runs: dict) 
 
 def test_refinement_is_deterministic(runs: dict) -> None:
     off, on = runs["off_graph"], runs["on_graph"]
-    off._refine()  # the same graph as `on` had before its refinement
-    assert off.refinement is not None
+    off._checked(off._refine)  # the same graph as `on` had before its refinement
+    off._checked(off._motion_prior)  # and the prior after it, as `finish` does
+    assert off.refinement is not None and off.prior == on.prior
     assert all(np.array_equal(off.node_pose(k.index), on.node_pose(k.index)) for k in on.keyframes)
 
 

@@ -33,16 +33,19 @@ Align = Callable[[int, int, np.ndarray], "tuple[np.ndarray, np.ndarray] | None"]
 @dataclass
 class Refinement:
     """What a refinement did: pairs checked and accepted per round, the largest rotation of a
-    key frame per round [deg], and its cost (CPU of the calling thread and wall) [s]."""
+    key frame per round [deg], its cost (CPU of the calling thread and wall) [s], and what the
+    caller's post-check found (the pose graph's `_checked`: kept or rolled back)."""
 
     pairs: list[int] = field(default_factory=list)
     accepted: list[int] = field(default_factory=list)
     moved_deg: list[float] = field(default_factory=list)
     cpu_s: float = 0.0
     wall_s: float = 0.0
+    check: dict[str, Any] = field(default_factory=dict)  # the caller's post-check
 
     def summary(self) -> dict[str, Any]:
         return {
+            **self.check,
             "rounds": len(self.pairs),
             "pairs": self.pairs,
             "accepted": self.accepted,
@@ -91,7 +94,9 @@ def refine(
 
     done = Refinement()
     t0, c0 = time.perf_counter(), time.thread_time()
-    base = list(graph.edges)
+    # copies: the graph's edge list hands out references into its own storage, which the
+    # `clear` below lets the next appends overwrite
+    base = [registration.PoseGraphEdge(e) for e in graph.edges]
     for _ in range(rounds):
         before = _poses(graph)
         pairs = view_pairs(before, angle_deg, int(pairs_per_keyframe * len(before)))

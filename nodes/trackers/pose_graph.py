@@ -24,10 +24,16 @@ odometry can be taken out by closing loops. Per tracked frame:
    (Levenberg-Marquardt, line process pruning of bad loops), and the corrected key-frame
    poses are published on `keyframe_poses`.
 
+5. At the end of the stream, once a loop is closed, the global refinement
+   (`nodes/lib/graph_refinement.py`), then the motion prior (`nodes/lib/motion_prior.py`): one constant twist fitted to the key frames whose clouds
+   constrain every direction, carried by edges where the clouds are weak, weighted by how well
+   it fits the run, and taken back if the optimised graph then bends a checked edge.
+
 Outputs: `poses` / `frames` for each frame, corrected with the latest graph (the frame's
 odometry relative to its key frame, applied to the key frame's corrected pose); `keyframes`
 (each new key frame with its images, for the `keyframe_tsdf` mapper); `keyframe_poses` (the
-corrected pose of every key frame, `seq` = the key frame's seq, after each optimisation);
+corrected pose of every key frame, `seq` = the key frame's seq, after each optimisation and
+after the end-of-stream refinement and prior);
 `trajectory` (at the end of the stream: every frame's pose under the final graph, for
 trajectory writers and the evaluator; the last frame is made a key frame first, so the end of
 the run is aligned and loop-checked too).
@@ -40,19 +46,21 @@ Never worse than the odometry: ICP replaces the tracker's step only where it dis
 the noise (`edge_agree_*`), an edge ICP could not check claims almost no information, and
 corrections are measured at the view (`nodes/lib/alignment.py`). The parts live in
 `nodes/lib/keyframe_cloud.py` (clouds, overlap), `nodes/lib/edge_information.py`,
-`nodes/lib/alignment.py` (checked ICP, rivals) and `pose_graph_params.py`.
+`nodes/lib/alignment.py` (checked ICP, rivals), `nodes/lib/graph_refinement.py`,
+`nodes/lib/motion_prior.py` and `pose_graph_params.py`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rvdslam.nodes.lib import alignment, graph_refinement, se3
+from rvdslam.nodes.lib import alignment, graph_refinement, motion_prior, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
 from rvdslam.nodes.lib.edge_information import (
@@ -147,6 +155,7 @@ class PoseGraph(Processor):
         self._key_image: RGBDFrame | None = None  # the newest key frame's images
         self._tail: PosedFrame | None = None  # the last tracked frame if not a key frame
         self.refinement: graph_refinement.Refinement | None = None  # at the end of the stream
+        self.prior: dict[str, Any] | None = None  # what the motion prior did (`_motion_prior`)
 
     # --- per frame ------------------------------------------------------------------------
     def process(self, port: str, msg: PosedFrame) -> Emitted:
@@ -465,9 +474,10 @@ class PoseGraph(Processor):
         evidence["accepted"], evidence["reason"] = check.accepted, check.reason
         return check, evidence
 
-    def _inconsistency_deg(self) -> float:
-        """The largest rotation by which the optimised graph departs from an odometry edge,
-        counted only in the directions that edge's data constrains [deg]. With an anchored
+    def _inconsistency_deg(self, edges: list[Any] | None = None) -> float:
+        """The largest rotation by which the optimised graph departs from an odometry edge
+        (of `edges`, the graph's own by default), counted only in the directions that edge's
+        data constrains [deg]. With an anchored
         tracker the edges carrying its poses are the reference (a refined step's ICP roll
         is what they correct: on the upper stage, weighted 10 to 1 against the steps, they
         bent refined steps beyond `loop_agree_deg` and all 11 right loops were taken back)."""
@@ -475,7 +485,7 @@ class PoseGraph(Processor):
         if self.params.tracker_poses == "anchored":
             skip |= self.refined
         worst = 0.0
-        for e in self.graph.edges:
+        for e in self.graph.edges if edges is None else edges:
             if e.uncertain or (e.source_node_id, e.target_node_id) in skip:
                 continue
             T = se3.inv(self.node_pose(e.target_node_id)) @ self.node_pose(e.source_node_id)
@@ -578,7 +588,10 @@ class PoseGraph(Processor):
                     break
         refine = self.params.refine_graph and bool(self.loops)  # a closed loop: a consistent guess
         if refine:
-            out += self._refine()
+            self._checked(self._refine)
+            if self.params.motion_prior:
+                self._checked(self._motion_prior)
+            out += self._keyframe_poses()
         trajectory = self.corrected_trajectory()
         if refine and self.params.refine_interpolate:
             trajectory = self._between_key_frames(trajectory)
@@ -602,18 +615,96 @@ class PoseGraph(Processor):
         return [p if T is None else dataclasses.replace(p, T=T)
                 for p, T in zip(trajectory, poses, strict=True)]  # fmt: skip
 
-    def _refine(self) -> list[tuple[str, Any]]:
-        """`graph_refinement.refine` with this graph's checked alignment and optimiser; the
-        refined key-frame poses go out on `keyframe_poses`."""
+    def _refine(self) -> dict[str, Any]:
+        """`graph_refinement.refine` with this graph's checked alignment and optimiser; its
+        record, for `_checked`."""
         p = self.params
         self.refinement = graph_refinement.refine(
             self.graph, self._refine_pair, self._optimise, p.refine_angle_deg,
             p.refine_pairs_per_keyframe, p.refine_rounds, p.refine_min_move_deg,
         )  # fmt: skip
+        return self.refinement.check
+
+    def _checked(self, change: Callable[[], dict[str, Any] | None]) -> None:
+        """Apply an end-of-stream `change` of the graph (it returns the record to write the
+        check into, None: it changed nothing), then the post-check, without ground truth: if
+        the optimised graph now bends a checked odometry edge in the directions its data
+        constrains by more than `loop_agree_deg` and more than before (`_inconsistency_deg`
+        over the edges the graph had before the change, so the change's own edges do not
+        judge it), the graph is restored as it was before."""
+        saved = self._snapshot()
+        before = self._inconsistency_deg()
+        record = change()
+        if record is None:
+            return
+        after = self._inconsistency_deg(saved[1])  # the edges that were there before
+        record["inconsistency_deg"] = [round(before, 3), round(after, 3)]
+        record["kept"] = after <= max(before, self.params.loop_agree_deg)
+        if not record["kept"]:
+            self._roll_back(saved)
+
+    def _snapshot(self) -> tuple[list[np.ndarray], list[Any], list[tuple[int, int]], int]:
+        """Copies of the key frames' poses, the edges and the loops, for `_roll_back` (the
+        graph's edge list hands out references into its own storage)."""
+        edges = [registration().PoseGraphEdge(e) for e in self.graph.edges]
+        poses = [self.node_pose(k.index) for k in self.keyframes]
+        return poses, edges, list(self.loops), self.loops_pruned
+
+    def _roll_back(
+        self, saved: tuple[list[np.ndarray], list[Any], list[tuple[int, int]], int]
+    ) -> None:
+        poses, edges, self.loops, self.loops_pruned = saved
+        self.graph.edges.clear()
+        for e in edges:
+            self.graph.edges.append(e)
+        for node, T in zip(self.graph.nodes, poses, strict=True):
+            node.pose = T
+
+    def _keyframe_poses(self) -> list[tuple[str, Any]]:
+        """Every key frame's current pose, for `keyframe_poses`."""
         return [
             ("keyframe_poses", self._pose(k.seq, k.stamp, self.node_pose(k.index), k.gt_pose))
             for k in self.keyframes
         ]
+
+    def _motion_prior(self) -> dict[str, Any] | None:
+        """Fit one constant twist to the refined key frames whose own clouds constrain every
+        direction (`motion_prior.fit`), add edges carrying its relative poses between key
+        frames up to `prior_span` apart in the directions their clouds leave weak (below
+        `prior_ratio`), weighted by the fit (`prior_weight` times `Fit.weight`), and optimise.
+        Recorded in `self.prior`, which it returns for `_checked` (None: no edge added)."""
+        p = self.params
+        kfs = self.keyframes
+        poses = [self.node_pose(k.index) for k in kfs]
+        stamps = np.array([k.stamp for k in kfs])
+        segments = np.array([k.segment for k in kfs])
+        good = np.array([not self._self_constraint(k).degenerate for k in kfs])
+        fit = motion_prior.fit(poses, stamps, good, segments, p.prior_span, p.prior_min_steps)
+        self.prior = {"fit": None if fit is None else fit.summary(), "edges": 0}
+        if fit is None:
+            return None
+        weight = fit.weight(p.prior_misfit_deg)
+        self.prior["weight"] = round(weight, 4)
+
+        def claim(s: int, t: int, T: np.ndarray) -> np.ndarray | None:
+            info = edge_information(kfs[s].cloud, kfs[t].cloud, p.edge_max_dist[-1], T)
+            weak = constraint(info, kfs[t].cloud, p.prior_ratio)
+            if not weak.degenerate:
+                return None
+            return p.prior_weight * weight * unconstrained_only(info, weak)
+
+        added = motion_prior.add_edges(self.graph, fit, stamps, segments, p.prior_span, claim)
+        self.prior["edges"] = len(added)
+        if not added:
+            return None
+        self._optimise()
+        return self.prior
+
+    def _self_constraint(self, kf: KeyFrame) -> Any:
+        """Which directions `kf`'s own cloud constrains (its alignment onto itself), at
+        `prior_ratio`."""
+        info = edge_information(kf.cloud, kf.cloud, self.params.edge_max_dist[-1], np.eye(4))
+        return constraint(info, kf.cloud, self.params.prior_ratio)
 
     def _refine_pair(
         self, s: int, t: int, guess: np.ndarray
@@ -654,7 +745,8 @@ class PoseGraph(Processor):
             "loops_reverted": self.loops_reverted,
             "loop_log": self.loop_log,
             "optimisations": self.optimisations,
-            "refinement": self.refinement.summary() if self.refinement else None,
+            "refinement": None if self.refinement is None else self.refinement.summary(),
+            "motion_prior": self.prior,
             "process_ms_mean": 1000 * self.process_s / n if n else None,
             "rate_hz": n / self.process_s if self.process_s else None,
             "cpu_rate_hz": n / self.process_cpu_s if self.process_cpu_s else None,

@@ -235,3 +235,43 @@ class PoseGraphParams(Params):
         description="refinement: at most this many pairs per key frame, closest "
         "viewing directions first [1]",
     )
+    # Motion prior at the end of the stream, after the refinement, so once a loop is closed
+    # (`nodes/lib/motion_prior.py`). Replayed on the model tracker's runs of the 10 deg/s
+    # study (`bench/pose_graph_replay.py`), ATE: upper_stage 24.9 -> 11.6 mm (end 6.9 mm /
+    # 0.19 -> 1.4 mm / 0.04 deg), cubesat 5.46 -> 4.85, geo, box_wing, debris unchanged (no
+    # direction below the ratio); ratio 0.005 span 6 weight 10: upper_stage 12.8, cubesat
+    # 4.90, sphere 1,022 mm (999 without); ratio 0.008: upper_stage 9.2 but end 5.5 mm,
+    # cubesat 3.9 but end 2.0 mm; ratio 0.02 qualified no upper_stage key frame for the fit
+    # (its clouds: 3e-3 to 1.4e-2). Without a loop it made the tumbling stage worse (model
+    # tracker end drift 87.0 mm / 2.96 deg -> 277.9 mm / 8.40 deg at weight 0.07, KISS-ICP
+    # 414 -> 617 mm), though it brought RGB-D odometry's sphere to 131 mm (484).
+    motion_prior: bool = Field(
+        True,
+        description="after the refinement: fit one constant twist to the key frames whose "
+        "clouds constrain every direction, and add edges carrying it where the clouds are weak",
+    )
+    prior_span: int = Field(
+        12, ge=1, le=30, description="motion prior: edges to the key frames up to this many on [1]"
+    )
+    prior_min_steps: int = Field(
+        5, ge=1, description="motion prior: fitted only from at least this many key-frame steps [1]"
+    )
+    prior_ratio: float = Field(
+        0.005,
+        ge=0,
+        lt=1,
+        description="motion prior: a key frame qualifies for the fit, and an edge claims the "
+        "directions, by this fraction of the strongest direction's information [1]",
+    )
+    prior_weight: float = Field(
+        30.0,
+        ge=0,
+        description="motion prior: an edge's information relative to its clouds' in the "
+        "directions it claims, for a perfect fit [1]",
+    )
+    prior_misfit_deg: float = Field(
+        1.0,
+        gt=0,
+        description="motion prior: the fit's misfit (median rotation of the graph's relative "
+        "poses from the model's) at which its weight halves [deg]",
+    )

@@ -1,0 +1,127 @@
+"""A constant-twist motion prior fitted to the whole run at the end of the stream (issue 12).
+
+A target spinning about a fixed axis, seen from a camera that holds its station, moves the
+camera in the target's (map) frame as T(t) = exp(t zeta) T(0) for one map-frame twist zeta; in
+the camera's own frame that is one constant body twist eta = Ad(T(0)^-1) zeta, so the relative
+pose of any two key frames is T_i^-1 T_j = exp((t_j - t_i) eta), whatever the key frames'
+poses. Once the loops are closed and the graph refined, `fit` takes eta from the steps between
+key frames whose own clouds constrain all six directions (a per-component median of their
+per-second twists: robust to a wrong step), and measures how well one twist explains the run:
+the median rotation by which the graph's relative poses of those key frames, up to `span`
+apart, depart from the model's (`misfit_deg`). A constant spin leaves only the graph's noise
+there; a tumble, or a hand-held camera, departs by more the longer the span, and `weight`
+falls with the misfit. `add_edges` then puts edges in the pose graph carrying the model's relative pose in
+the directions the clouds leave weak (the stage's roll end-on, every rotation of the bare
+sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds dynamics factors.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from rvdslam.nodes.lib import se3
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The fitted body twist per second (x y z rx ry rz, camera frame) and how well it fits:
+    `steps` key-frame steps it was taken from, `pairs` key-frame pairs the misfit was measured
+    on, and the misfit, the median rotation of those pairs' relative poses away from the
+    model's [deg]."""
+
+    twist: np.ndarray
+    steps: int
+    pairs: int
+    misfit_deg: float
+
+    def predict(self, seconds: float) -> np.ndarray:
+        """T_i^-1 T_j predicted for key frames `seconds` apart."""
+        return se3.exp(self.twist * seconds)
+
+    def weight(self, misfit_ref_deg: float) -> float:
+        """The prior's weight, 1 for a perfect fit, halved at `misfit_ref_deg` of misfit and
+        falling with its square beyond: a run that is not one constant twist gets a weak one."""
+        return 1.0 / (1.0 + (self.misfit_deg / misfit_ref_deg) ** 2)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "rate_deg_s": round(float(np.degrees(np.linalg.norm(self.twist[3:]))), 4),
+            "steps": self.steps,
+            "pairs": self.pairs,
+            "misfit_deg": round(self.misfit_deg, 4),
+        }
+
+
+def _runs(good: np.ndarray, segments: np.ndarray, i: int, j: int) -> bool:
+    """Key frames i and j both qualify and lie in one tracked stretch."""
+    return bool(good[i] and good[j] and segments[i] == segments[j])
+
+
+def fit(
+    poses: list[np.ndarray],
+    stamps: np.ndarray,
+    good: np.ndarray,
+    segments: np.ndarray,
+    span: int,
+    min_steps: int,
+) -> Fit | None:
+    """The constant body twist of the key frames' `poses` (T_map_camera) at `stamps` [s],
+    from the steps between consecutive key frames that are both `good` (their clouds constrain
+    every direction) and in one `segments` stretch; None with fewer than `min_steps` of them.
+    The misfit is measured on every such pair up to `span` key frames apart."""
+    stamps = np.asarray(stamps, dtype=float)
+    twists = []
+    for i in range(len(poses) - 1):
+        dt = stamps[i + 1] - stamps[i]
+        if dt > 0 and _runs(good, segments, i, i + 1):
+            twists.append(se3.log(se3.inv(poses[i]) @ poses[i + 1]) / dt)
+    if len(twists) < min_steps:
+        return None
+    twist = np.median(np.array(twists), axis=0)
+    misfits = []
+    for i in range(len(poses)):
+        for j in range(i + 1, min(i + span + 1, len(poses))):
+            if _runs(good, segments, i, j):
+                model = se3.exp(twist * (stamps[j] - stamps[i]))
+                graph = se3.inv(poses[i]) @ poses[j]
+                misfits.append(np.degrees(se3.rotation_angle(se3.inv(model) @ graph)))
+    return Fit(twist, len(twists), len(misfits), float(np.median(misfits)))
+
+
+# (source j, target i, predicted T_i^-1 T_j) -> the edge's 6x6 information, None: no edge
+Claim = Callable[[int, int, np.ndarray], "np.ndarray | None"]
+
+
+def add_edges(
+    graph: o3d.pipelines.registration.PoseGraph,
+    model: Fit,
+    stamps: np.ndarray,
+    segments: np.ndarray,
+    span: int,
+    claim: Claim,
+) -> set[tuple[int, int]]:
+    """Add to `graph` an edge j -> i carrying `model`'s relative pose for every key-frame pair
+    i < j <= i + `span` in one tracked stretch (across lost tracking nothing is known), with
+    the information `claim` gives it (certain edges: the line process does not prune them);
+    returns the (source, target) pairs added."""
+    from open3d.pipelines import registration
+
+    stamps = np.asarray(stamps, dtype=float)
+    added = set()
+    for i in range(len(stamps)):
+        for j in range(i + 1, min(i + span + 1, len(stamps))):
+            if segments[i] != segments[j] or not stamps[j] > stamps[i]:
+                continue
+            T = model.predict(float(stamps[j] - stamps[i]))
+            info = claim(j, i, T)
+            if info is not None:
+                graph.edges.append(registration.PoseGraphEdge(j, i, T, info, uncertain=False))
+                added.add((j, i))
+    return added
