@@ -25,9 +25,10 @@ odometry can be taken out by closing loops. Per tracked frame:
    poses are published on `keyframe_poses`.
 
 5. At the end of the stream, once a loop is closed, the global refinement
-   (`nodes/lib/graph_refinement.py`), then the motion prior (`nodes/lib/motion_prior.py`): one constant twist fitted to the key frames whose clouds
-   constrain every direction, carried by edges where the clouds are weak, weighted by how well
-   it fits the run, and taken back if the optimised graph then bends a checked edge.
+   (`nodes/lib/graph_refinement.py`), then the motion prior (`nodes/lib/motion_prior.py`):
+   one constant twist fitted to the key frames whose clouds constrain every direction,
+   carried by edges where the clouds are weak, weighted by how well it fits the run. Each is
+   taken back if the optimised graph then bends a checked edge (`_checked`).
 
 Outputs: `poses` / `frames` for each frame, corrected with the latest graph (the frame's
 odometry relative to its key frame, applied to the key frame's corrected pose); `keyframes`
@@ -60,7 +61,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rvdslam.nodes.lib import alignment, graph_refinement, motion_prior, se3
+from rvdslam.nodes.lib import alignment, degeneracy, graph_refinement, motion_prior, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
 from rvdslam.nodes.lib.edge_information import (
@@ -108,6 +109,9 @@ class FrameRecord:
     T_key_frame: np.ndarray  # its pose relative to that key frame (T_map_frame if key < 0)
     refined: bool = False  # T_key_frame from frame to key frame ICP, not from the tracker
 
+
+# Copies of the key frames' poses, the edges, the loops and the pruned-loop count
+Snapshot = tuple[list[np.ndarray], list[Any], list[tuple[int, int]], int]
 
 # An unchecked edge at 1e-2 of the information of a checked one: on the debris target after
 # KISS-ICP the two edges ICP refused (rotation corrections of 10-11 deg, beyond the bound)
@@ -643,16 +647,15 @@ class PoseGraph(Processor):
         if not record["kept"]:
             self._roll_back(saved)
 
-    def _snapshot(self) -> tuple[list[np.ndarray], list[Any], list[tuple[int, int]], int]:
+    def _snapshot(self) -> Snapshot:
         """Copies of the key frames' poses, the edges and the loops, for `_roll_back` (the
         graph's edge list hands out references into its own storage)."""
         edges = [registration().PoseGraphEdge(e) for e in self.graph.edges]
         poses = [self.node_pose(k.index) for k in self.keyframes]
         return poses, edges, list(self.loops), self.loops_pruned
 
-    def _roll_back(
-        self, saved: tuple[list[np.ndarray], list[Any], list[tuple[int, int]], int]
-    ) -> None:
+    def _roll_back(self, saved: Snapshot) -> None:
+        """The graph, its poses and its loops as `_snapshot` saved them."""
         poses, edges, self.loops, self.loops_pruned = saved
         self.graph.edges.clear()
         for e in edges:
@@ -700,7 +703,7 @@ class PoseGraph(Processor):
         self._optimise()
         return self.prior
 
-    def _self_constraint(self, kf: KeyFrame) -> Any:
+    def _self_constraint(self, kf: KeyFrame) -> degeneracy.Constraint:
         """Which directions `kf`'s own cloud constrains (its alignment onto itself), at
         `prior_ratio`."""
         info = edge_information(kf.cloud, kf.cloud, self.params.edge_max_dist[-1], np.eye(4))
