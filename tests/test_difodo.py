@@ -287,11 +287,15 @@ nodes:
 
 
 def test_same_frames_same_trajectory(tmp_path, redkitchen) -> None:
-    """Two runs in separate processes: the same trajectory file, byte for byte (1e-9 m)."""
+    """Two runs in separate processes, the first compiling the kernels into an empty cache
+    and the second loading them from it: the same trajectory file, byte for byte (1e-9 m).
+    With fastmath's reassociation the compiled and the cached kernels gave different
+    trajectories (the model tracker on redkitchen-50: ATE 5.518497 against 5.513456 mm)."""
     graph = write_graph(tmp_path, DETERMINISM_GRAPH.format(data=redkitchen))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "kernels")}
     texts = []
     for run in ("a", "b"):
-        done = rvdslam("run", str(graph), "--out", str(tmp_path / run))
+        done = rvdslam("run", str(graph), "--out", str(tmp_path / run), env=env)
         assert done.returncode == 0, done.stderr[-2000:]
         texts.append((tmp_path / run / "trajectory.txt").read_text())
     assert texts[0] == texts[1] and len(texts[0].splitlines()) >= 15

@@ -23,9 +23,14 @@ KDUV = 20e-5  # linearisation error weight of first derivatives (u, v and t)
 K2DT = 5e-6  # ... of the temporal change of spatial derivatives
 K2DUV = 5e-6  # ... of second spatial derivatives
 MIN_SPLAT_WEIGHT = 0.5  # warped pixels with less bilinear splat weight are holes
-# fastmath without 'nnan'/'ninf': those would let LLVM drop the checks that keep a NaN or
-# infinite warped coordinate from becoming an index.
-FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# Strict IEEE arithmetic. With fastmath ({"nsz", "arcp", "contract", "afn", "reassoc"}) a
+# process that compiled these kernels tracked redkitchen-50 to another trajectory than one
+# that loaded them from the cache (model tracker ATE 5.518497 against 5.513456 mm), so a run
+# depended on whether it was the first (tests/test_difodo.py, compiled against cached). Strict:
+# both 5.517102 mm; DIFODO at 640x480 9.4-9.9 against 9.2-9.4 ms of CPU a frame (load 7-8);
+# without reassoc and contract alone the same. ('nnan'/'ninf' were never on: they would let
+# LLVM drop the checks that keep a NaN or infinite warped coordinate from becoming an index.)
+FASTMATH = False
 
 
 # --- depth pyramid ---------------------------------------------------------------------------
