@@ -42,6 +42,17 @@ from rvdslam.runtime.progress import RunProgress
 log = logging.getLogger("rvdslam")
 
 
+def settled_count(text: str) -> int | None:
+    """A sibling's answer to the settled query: a count of messages (an int >= 0) or null
+    (one of its nodes holds a message); anything else raises ValueError, so a malformed or
+    hostile reply counts as no answer and cannot fail the run (a string once would have:
+    the total is a sum)."""
+    value = json.loads(text)
+    if value is None or (type(value) is int and value >= 0):
+        return value
+    raise ValueError(f"not a message count: {text[:40]!r}")
+
+
 @dataclass
 class RunOptions:
     """Where this process sits in the run."""
@@ -470,8 +481,8 @@ class Executor:
         heard: dict[str, int | None] = {}
         for reply in self.ctl.get(keys.settled(self.opts.run_id), timeout=2.0):
             if reply.ok is not None:
-                with contextlib.suppress(ValueError):
-                    heard[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_string())
+                with contextlib.suppress(ValueError):  # not a count: as if unheard
+                    heard[str(reply.ok.key_expr)] = settled_count(reply.ok.payload.to_string())
         wanted = [keys.settled(self.opts.run_id, p) for p in self.siblings]
         parts = [heard.get(k) for k in wanted]
         if None in parts:

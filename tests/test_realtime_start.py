@@ -76,3 +76,19 @@ def test_lossless_source_does_not_prime(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
     assert json.loads((out / "seen.json").read_text()) == list(range(FRAMES))
     assert "primed_s" not in read_summary(out)["nodes"]["cam"]
+
+
+@pytest.mark.parametrize("reply", ['"7"', "[1]", "true", "-3", "1.5", '{"n": 1}', "NaN", "x"])
+def test_a_malformed_settled_reply_is_no_answer(reply: str) -> None:
+    """A sibling's count is an int >= 0 or null; anything else is refused (as unheard), so a
+    hostile or broken reply cannot fail the priming (it was summed) nor pass for a count."""
+    from rvdslam.runtime.executor import settled_count
+
+    with pytest.raises(ValueError):
+        settled_count(reply)
+
+
+def test_a_settled_reply_is_a_count_or_busy() -> None:
+    from rvdslam.runtime.executor import settled_count
+
+    assert settled_count("0") == 0 and settled_count("42") == 42 and settled_count("null") is None
