@@ -1,4 +1,4 @@
-"""The pose graph's global refinement at the end of the stream (`nodes/lib/graph_refinement.py`).
+"""The pose graph's global refinement at the end of the stream (`nodes/lib/graph_refinement.py`)
 
 One revolution at 54 deg/s (100 frames), box-filtered, the odometry ground truth with a
 constant per-frame bias and a per-frame jitter (a tracker whose errors do not all add up), run
@@ -11,6 +11,7 @@ written (ATE of the key frames / of every frame): off 3.15 / 3.32 mm, on 1.76 / 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -88,3 +89,52 @@ def test_between_key_frames_follows_the_geodesic_by_time() -> None:
     assert a is not None and np.allclose(a, A)
     assert b is not None and np.allclose(b, B)
     assert mid is not None and np.allclose(se3.log(mid), 0.5 * se3.log(B))
+
+
+def test_the_post_check_takes_back_a_change_that_bends_a_checked_edge() -> None:
+    """`PoseGraph._checked`: a change of the graph that bends a checked odometry edge beyond
+    `loop_agree_deg` (5 deg about x, a box's well-constrained direction) is taken back, poses
+    and edges; one within it (1 deg) is kept."""
+    import open3d as o3d
+
+    from rvdslam.nodes.lib.edge_information import edge_information
+    from rvdslam.nodes.trackers.pose_graph import KeyFrame
+
+    mesh = o3d.geometry.TriangleMesh.create_box(0.5, 0.4, 0.3).translate([-0.25, -0.2, 1.8])
+    mesh.compute_triangle_normals()
+    cloud = mesh.sample_points_uniformly(3000, use_triangle_normal=True)
+    graph = PoseGraph()
+    step = se3.exp(np.array([0.02, 0.0, 0.0, 0.0, 0.05, 0.0]))
+    info = edge_information(cloud, cloud, 0.02, np.eye(4))
+    T = np.eye(4)
+    for i in range(3):
+        graph.keyframes.append(KeyFrame(i, i, float(i), None, T, cloud, 0.0))
+        graph.graph.nodes.append(o3d.pipelines.registration.PoseGraphNode(T))
+        if i:
+            edge = o3d.pipelines.registration.PoseGraphEdge(i, i - 1, step, info, uncertain=False)
+            graph.graph.edges.append(edge)
+        T = T @ step
+    start = [graph.node_pose(i) for i in range(3)]
+
+    records: list[dict] = []
+
+    def turn(deg: float) -> Callable[[], dict]:
+        """A change turning key frame 2 by `deg` about x, with an edge of its own."""
+
+        def change() -> dict:
+            rot = se3.exp(np.array([0, 0, 0, np.radians(deg), 0, 0]))
+            graph.graph.nodes[2].pose = start[2] @ rot
+            graph.graph.edges.append(
+                o3d.pipelines.registration.PoseGraphEdge(2, 0, np.eye(4), np.eye(6), False)
+            )
+            records.append({})
+            return records[-1]
+
+        return change
+
+    graph._checked(turn(5.0))
+    assert records[-1]["kept"] is False and records[-1]["inconsistency_deg"][1] > 3.0
+    assert np.array_equal(graph.node_pose(2), start[2]) and len(graph.graph.edges) == 2
+    graph._checked(turn(1.0))
+    assert records[-1]["kept"] is True and len(graph.graph.edges) == 3
+    assert not np.array_equal(graph.node_pose(2), start[2])
