@@ -316,3 +316,39 @@ def test_never_worse_than_its_odometry_on_real_frames(redkitchen) -> None:
     assert len(final) == len(gt) == 50
     assert after[0] <= before[0] and after[1] <= before[1] and after[2] <= before[2]
     assert summary["cpu_rate_hz"] > 0
+
+
+def test_a_rolled_back_graph_has_every_edge_back_even_after_pruning() -> None:
+    """What loops taken back (and the end-of-stream post-check) restore: the graph as saved,
+    with the edges an optimisation pruned meanwhile, the poses and the loop list. (Taking loops
+    back used to cut the edge list to its old length: after a pruned older edge that kept a
+    new loop and lost an old edge.)"""
+    import open3d as o3d
+
+    from rvdslam.nodes.trackers.pose_graph import Snapshot
+
+    reg = o3d.pipelines.registration
+    node = PoseGraph()
+    node.setup()
+    cloud = o3d.geometry.PointCloud()
+    for i in range(4):
+        node.graph.nodes.append(reg.PoseGraphNode(se3.make(t=[0.1 * i, 0.0, 0.0])))
+        node.keyframes.append(KeyFrame(i, i, float(i), None, np.eye(4), cloud, 10.0 * i))
+    for i in range(3):
+        node.graph.edges.append(reg.PoseGraphEdge(i + 1, i, se3.make(t=[0.1, 0.0, 0.0])))
+    node.graph.edges.append(reg.PoseGraphEdge(3, 1, se3.make(t=[0.2, 0, 0]), uncertain=True))
+    node.loops = [(3, 1)]
+    saved: Snapshot = node._snapshot()
+    # what an optimisation with a new loop and pruning leaves: the old loop gone, a new one in
+    node.graph.edges.clear()
+    for i in range(3):
+        node.graph.edges.append(reg.PoseGraphEdge(i + 1, i, se3.make(t=[0.1, 0.0, 0.0])))
+    node.graph.edges.append(reg.PoseGraphEdge(3, 0, se3.make(t=[0.5, 0, 0]), uncertain=True))
+    node.graph.nodes[2].pose = se3.make(t=[9.0, 0.0, 0.0])
+    node.loops, node.loops_pruned = [(3, 0)], 1
+    node._roll_back(saved)
+    pairs = [(e.source_node_id, e.target_node_id) for e in node.graph.edges]
+    assert pairs == [(1, 0), (2, 1), (3, 2), (3, 1)]
+    np.testing.assert_allclose(np.array(node.graph.edges[3].transformation)[0, 3], 0.2)
+    np.testing.assert_allclose(np.array(node.graph.nodes[2].pose)[0, 3], 0.2)
+    assert node.loops == [(3, 1)] and node.loops_pruned == 0

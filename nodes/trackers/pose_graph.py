@@ -410,7 +410,7 @@ class PoseGraph(Processor):
         restored. True when the graph changed."""
         added: list[tuple[int, int]] = []
         accepted: list[dict[str, Any]] = []
-        before = ([np.array(n.pose) for n in self.graph.nodes], len(self.graph.edges))
+        saved: Snapshot | None = None  # the graph before this key frame's first loop
         for other in self.loop_candidates(kf):
             check, evidence = self.verify_loop(kf, other)
             self.loop_checks += 1
@@ -422,6 +422,8 @@ class PoseGraph(Processor):
                     check.reason,
                 )  # fmt: skip
                 continue
+            if saved is None:
+                saved = self._snapshot()
             T = check.T_target_source
             info = edge_information(kf.cloud, other.cloud, self.params.loop_max_dist[-1], T)
             self.graph.edges.append(
@@ -430,13 +432,14 @@ class PoseGraph(Processor):
             self.loops.append((kf.index, other.index))
             added.append((kf.index, other.index))
             accepted.append(evidence)
-        if not added:
+        if saved is None:
             return False
         self._optimise()
         worst = self._inconsistency_deg()
         if worst <= self.params.loop_agree_deg:
             return True
-        self._restore(before, added)
+        self._roll_back(saved)  # the optimiser may have pruned older edges: all come back
+        self.loops_reverted += len(added)
         for entry in accepted:
             entry["reverted"] = f"optimised graph bent an odometry edge by {worst:.1f} deg"
         return False
@@ -498,18 +501,6 @@ class PoseGraph(Processor):
             c = constraint(np.array(e.information), kf.cloud, self.params.loop_degenerate_ratio)
             worst = max(worst, float(np.degrees(np.linalg.norm(c.project(delta)[3:]))))
         return worst
-
-    def _restore(self, before: tuple[list[np.ndarray], int], added: list[tuple[int, int]]) -> None:
-        """Take this key frame's loops back and restore the graph as it was before them."""
-        poses, n_edges = before
-        edges = [e for e in self.graph.edges][:n_edges]
-        self.graph.edges.clear()
-        for e in edges:
-            self.graph.edges.append(e)
-        for node, T in zip(self.graph.nodes, poses, strict=False):
-            node.pose = T
-        self.loops = [lp for lp in self.loops if lp not in added]
-        self.loops_reverted += len(added)
 
     def _optimise(self) -> None:
         """Levenberg-Marquardt with line-process pruning; counts loops the optimiser dropped."""
