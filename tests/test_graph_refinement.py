@@ -75,7 +75,8 @@ def test_refinement_is_deterministic(runs: dict) -> None:
     off, on = runs["off_graph"], runs["on_graph"]
     off._checked(off._refine)  # the same graph as `on` had before its refinement
     off._checked(off._motion_prior)  # and the prior after it, as `finish` does
-    assert off.refinement is not None and off.prior == on.prior
+    assert off.refinement is not None and off.prior is not None and on.prior is not None
+    assert {**off.prior, "cpu_s": 0} == {**on.prior, "cpu_s": 0}  # all but its cost
     assert all(np.array_equal(off.node_pose(k.index), on.node_pose(k.index)) for k in on.keyframes)
 
 
@@ -138,3 +139,24 @@ def test_the_post_check_takes_back_a_change_that_bends_a_checked_edge() -> None:
     graph._checked(turn(1.0))
     assert records[-1]["kept"] is True and len(graph.graph.edges) == 3
     assert not np.array_equal(graph.node_pose(2), start[2])
+
+
+def test_a_refinement_taken_back_gets_neither_the_prior_nor_the_geodesic(monkeypatch) -> None:
+    """Both were measured on refined graphs only: when the post-check takes the refinement
+    back, `finish` fits no motion prior and keeps the tracker's poses between key frames."""
+    graph = PoseGraph()
+    graph.setup()
+    graph.loops = [(1, 0)]  # a closed loop: the refinement is tried
+    changes: list[str] = []
+
+    def taken_back(change) -> bool:
+        changes.append(change.__name__)
+        return False
+
+    def never(trajectory):
+        raise AssertionError("frames put on the geodesic after a refinement taken back")
+
+    monkeypatch.setattr(graph, "_checked", taken_back)
+    monkeypatch.setattr(graph, "_between_key_frames", never)
+    graph.finish()
+    assert changes == ["_refine"]

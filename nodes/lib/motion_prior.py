@@ -10,9 +10,9 @@ per-second twists: robust to a wrong step), and measures how well one twist expl
 the median rotation by which the graph's relative poses of those key frames, up to `span`
 apart, depart from the model's (`misfit_deg`). A constant spin leaves only the graph's noise
 there; a tumble, or a hand-held camera, departs by more the longer the span, and `weight`
-falls with the misfit. `add_edges` then puts edges in the pose graph carrying the model's relative pose in
-the directions the clouds leave weak (the stage's roll end-on, every rotation of the bare
-sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds dynamics factors.
+falls with the misfit. `add_edges` then puts edges in the pose graph carrying the model's
+relative pose in the directions the clouds leave weak (the stage's roll end-on, every rotation
+of the bare sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds dynamics factors.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ class Fit:
         }
 
 
-def _runs(good: np.ndarray, segments: np.ndarray, i: int, j: int) -> bool:
+def _good_in_one_stretch(good: np.ndarray, segments: np.ndarray, i: int, j: int) -> bool:
     """Key frames i and j both qualify and lie in one tracked stretch."""
     return bool(good[i] and good[j] and segments[i] == segments[j])
 
@@ -80,7 +80,7 @@ def fit(
     twists = []
     for i in range(len(poses) - 1):
         dt = stamps[i + 1] - stamps[i]
-        if dt > 0 and _runs(good, segments, i, i + 1):
+        if dt > 0 and _good_in_one_stretch(good, segments, i, i + 1):
             twists.append(se3.log(se3.inv(poses[i]) @ poses[i + 1]) / dt)
     if len(twists) < min_steps:
         return None
@@ -88,7 +88,7 @@ def fit(
     misfits = []
     for i in range(len(poses)):
         for j in range(i + 1, min(i + span + 1, len(poses))):
-            if _runs(good, segments, i, j):
+            if _good_in_one_stretch(good, segments, i, j):
                 model = se3.exp(twist * (stamps[j] - stamps[i]))
                 graph = se3.inv(poses[i]) @ poses[j]
                 misfits.append(np.degrees(se3.rotation_angle(se3.inv(model) @ graph)))

@@ -572,7 +572,9 @@ class PoseGraph(Processor):
 
     def finish(self) -> Emitted:
         """The last tracked frame becomes a key frame (so the end of the run is aligned and
-        loop-checked too), then the whole corrected trajectory goes out on `trajectory`."""
+        loop-checked too); once a loop is closed the graph is refined and, if the refinement
+        is kept, given the motion prior, each behind the post-check (`_checked`); then the
+        whole corrected trajectory goes out on `trajectory`."""
         out: list[tuple[str, Any]] = []
         tail, self._tail = self._tail, None
         if tail is not None and self.keyframes:
@@ -581,14 +583,14 @@ class PoseGraph(Processor):
                 if rec.seq == tail.seq:
                     rec.key, rec.T_key_frame, rec.refined = len(self.keyframes) - 1, np.eye(4), True
                     break
-        refine = self.params.refine_graph and bool(self.loops)  # a closed loop: a consistent guess
-        if refine:
-            self._checked(self._refine)
-            if self.params.motion_prior:
+        refined = False
+        if self.params.refine_graph and self.loops:  # a closed loop: a consistent guess
+            refined = self._checked(self._refine)
+            if refined and self.params.motion_prior:  # fitted to refined poses, as measured
                 self._checked(self._motion_prior)
             out += self._keyframe_poses()
         trajectory = self.corrected_trajectory()
-        if refine and self.params.refine_interpolate:
+        if refined and self.params.refine_interpolate:  # measured on refined graphs only
             trajectory = self._between_key_frames(trajectory)
         out += [("trajectory", pose) for pose in trajectory]
         return out
@@ -620,23 +622,24 @@ class PoseGraph(Processor):
         )  # fmt: skip
         return self.refinement.check
 
-    def _checked(self, change: Callable[[], dict[str, Any] | None]) -> None:
+    def _checked(self, change: Callable[[], dict[str, Any] | None]) -> bool:
         """Apply an end-of-stream `change` of the graph (it returns the record to write the
         check into, None: it changed nothing), then the post-check, without ground truth: if
         the optimised graph now bends a checked odometry edge in the directions its data
         constrains by more than `loop_agree_deg` and more than before (`_inconsistency_deg`
         over the edges the graph had before the change, so the change's own edges do not
-        judge it), the graph is restored as it was before."""
+        judge it), the graph is restored as it was before. True when the change is kept."""
         saved = self._snapshot()
         before = self._inconsistency_deg()
         record = change()
         if record is None:
-            return
+            return False
         after = self._inconsistency_deg(saved[1])  # the edges that were there before
         record["inconsistency_deg"] = [round(before, 3), round(after, 3)]
         record["kept"] = after <= max(before, self.params.loop_agree_deg)
         if not record["kept"]:
             self._roll_back(saved)
+        return bool(record["kept"])
 
     def _snapshot(self) -> Snapshot:
         """Copies of the key frames' poses, the edges and the loops, for `_roll_back` (the
@@ -666,7 +669,16 @@ class PoseGraph(Processor):
         direction (`motion_prior.fit`), add edges carrying its relative poses between key
         frames up to `prior_span` apart in the directions their clouds leave weak (below
         `prior_ratio`), weighted by the fit (`prior_weight` times `Fit.weight`), and optimise.
-        Recorded in `self.prior`, which it returns for `_checked` (None: no edge added)."""
+        Recorded in `self.prior` with its CPU, which it returns for `_checked` (None: no edge
+        added)."""
+        c0 = time.thread_time()
+        record = self._add_motion_prior()
+        if self.prior is not None:  # its cost: an information per key frame and per edge
+            self.prior["cpu_s"] = round(time.thread_time() - c0, 3)
+        return record
+
+    def _add_motion_prior(self) -> dict[str, Any] | None:
+        """`_motion_prior` without its clock."""
         p = self.params
         kfs = self.keyframes
         poses = [self.node_pose(k.index) for k in kfs]

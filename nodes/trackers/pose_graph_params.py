@@ -237,8 +237,9 @@ class PoseGraphParams(Params):
     )
     # Motion prior at the end of the stream, after the refinement, so once a loop is closed
     # (`nodes/lib/motion_prior.py`). Replayed on the model tracker's runs of the 10 deg/s
-    # study (`bench/pose_graph_replay.py`), ATE: upper_stage 24.9 -> 11.6 mm (end 6.9 mm /
-    # 0.19 -> 1.4 mm / 0.04 deg), cubesat 5.46 -> 4.85, geo, box_wing, debris unchanged (no
+    # study (`bench/pose_graph_replay.py`), ATE: upper_stage 24.9 -> 10.5 mm (end 6.9 mm /
+    # 0.19 -> 1.4 mm / 0.04 deg), cubesat 5.46 -> 4.85 (the whole study rerun with DIFODO's
+    # strict arithmetic too: 14.6 and 4.98 mm, README "Generalisation"), geo, box_wing, debris unchanged (no
     # direction below the ratio); ratio 0.005 span 6 weight 10: upper_stage 12.8, cubesat
     # 4.90, sphere 1,022 mm (999 without); ratio 0.008: upper_stage 9.2 but end 5.5 mm,
     # cubesat 3.9 but end 2.0 mm; ratio 0.02 qualified no upper_stage key frame for the fit
@@ -247,8 +248,9 @@ class PoseGraphParams(Params):
     # 414 -> 617 mm), though it brought RGB-D odometry's sphere to 131 mm (484).
     motion_prior: bool = Field(
         True,
-        description="after the refinement: fit one constant twist to the key frames whose "
-        "clouds constrain every direction, and add edges carrying it where the clouds are weak",
+        description="after a kept refinement (`refine_graph`, once a loop is closed): fit one "
+        "constant twist to the key frames whose clouds constrain every direction, and add edges "
+        "carrying it where the clouds are weak",
     )
     prior_span: int = Field(
         12, ge=1, le=30, description="motion prior: edges to the key frames up to this many on [1]"
@@ -265,7 +267,7 @@ class PoseGraphParams(Params):
     )
     prior_weight: float = Field(
         30.0,
-        ge=0,
+        gt=0,
         description="motion prior: an edge's information relative to its clouds' in the "
         "directions it claims, for a perfect fit [1]",
     )
