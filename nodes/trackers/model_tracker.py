@@ -212,10 +212,11 @@ class ModelTracker(Tracker):
         super().setup()
         p = self.params
         # Colour serves the mesh only (tracking is on depth), so it is fused only if some
-        # node reads `mesh`; the default graph's mesh is the key-frame TSDF's. On redkitchen-50
-        # (5 mm voxels, auto 4/3, load 15 on 2 cores) fusing it cost 67-77 of the tracker's
-        # 92-103 ms of CPU a frame, depth only 33-34 of 58 ms (`bench.model_tracker` runs
-        # depth only, which is why the pipeline's tracker cost more than the bench's).
+        # node reads `mesh`; the default graph's mesh is the key-frame TSDF's. The default
+        # graph on redkitchen-50 as `bench/targets.py` runs it (5 mm voxels, auto 4/3): the
+        # tracker's CPU a frame 100-101 -> 67-79 ms, integration 74 -> 40-53 ms (two pairs,
+        # load 5); at load 15, integration 67-77 of 92-103 ms with colour, 33-34 of 58 without.
+        # `bench.model_tracker` runs depth only, so the pipeline's tracker cost more than it.
         colour = p.color and self.ctx.is_read("mesh")
         self.volume = TsdfVolume.from_params(p.model_copy(update={"color": colour}))
         self.velocity = np.eye(4)  # last accepted frame-to-frame motion
