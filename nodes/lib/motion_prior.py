@@ -12,7 +12,8 @@ apart, depart from the model's (`misfit_deg`). A constant spin leaves only the g
 there; a tumble, or a hand-held camera, departs by more the longer the span, and `weight`
 falls with the misfit. `add_edges` then puts edges in the pose graph carrying the model's
 relative pose in the directions the clouds leave weak (the stage's roll end-on, every rotation
-of the bare sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds dynamics factors.
+of the bare sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds
+dynamics factors.
 """
 
 from __future__ import annotations
