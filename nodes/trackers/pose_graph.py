@@ -249,13 +249,7 @@ class PoseGraph(Processor):
         self.keyframes.append(kf)
         out: list[tuple[str, Any]] = []
         if index > 0 and self._close_loops(kf):
-            out += [
-                (
-                    "keyframe_poses",
-                    self._pose(k.seq, k.stamp, self.node_pose(k.index), k.gt_pose),
-                )
-                for k in self.keyframes
-            ]
+            out += self._keyframe_poses()
         fields = {f.name: getattr(frame, f.name) for f in dataclasses.fields(RGBDFrame)}
         out.append(("keyframes", PosedFrame(**fields, pose=self.node_pose(index))))
         return out

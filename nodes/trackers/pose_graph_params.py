@@ -239,13 +239,13 @@ class PoseGraphParams(Params):
     # (`nodes/lib/motion_prior.py`). Replayed on the model tracker's runs of the 10 deg/s
     # study (`bench/pose_graph_replay.py`), ATE: upper_stage 24.9 -> 10.5 mm (end 6.9 mm /
     # 0.19 -> 1.4 mm / 0.04 deg), cubesat 5.46 -> 4.85 (the whole study rerun with DIFODO's
-    # strict arithmetic too: 14.6 and 4.98 mm, README "Generalisation"), geo, box_wing, debris unchanged (no
-    # direction below the ratio); ratio 0.005 span 6 weight 10: upper_stage 12.8, cubesat
-    # 4.90, sphere 1,022 mm (999 without); ratio 0.008: upper_stage 9.2 but end 5.5 mm,
-    # cubesat 3.9 but end 2.0 mm; ratio 0.02 qualified no upper_stage key frame for the fit
-    # (its clouds: 3e-3 to 1.4e-2). Without a loop it made the tumbling stage worse (model
-    # tracker end drift 87.0 mm / 2.96 deg -> 277.9 mm / 8.40 deg at weight 0.07, KISS-ICP
-    # 414 -> 617 mm), though it brought RGB-D odometry's sphere to 131 mm (484).
+    # strict arithmetic too: 14.6 and 4.98 mm, README "Generalisation"), geo, box_wing,
+    # debris unchanged (no direction below the ratio); ratio 0.005 span 6 weight 10:
+    # upper_stage 12.8, cubesat 4.90, sphere 1,022 mm (999 without); ratio 0.008: upper_stage
+    # 9.2 but end 5.5 mm, cubesat 3.9 but end 2.0 mm; ratio 0.02 qualified no upper_stage key
+    # frame for the fit (its clouds: 3e-3 to 1.4e-2). Without a loop it made the tumbling stage
+    # worse (model tracker end drift 87.0 mm / 2.96 deg -> 277.9 mm / 8.40 deg at weight 0.07,
+    # KISS-ICP 414 -> 617 mm), though it brought RGB-D odometry's sphere to 131 mm (484).
     motion_prior: bool = Field(
         True,
         description="after a kept refinement (`refine_graph`, once a loop is closed): fit one "
