@@ -186,8 +186,10 @@ def camera_rate(camera: dict[str, Any]) -> float:
     the clock). A camera that runs late sends fewer frames a second than its rate: its drop
     figure is then that of a slower camera (inside at 30 Hz, quiet: 10.8 s late on a 15 s arc,
     README)."""
-    span = camera["last_at"] - camera["first_at"] - (camera.get("primed_s") or 0.0)
-    return (camera["out"] - 2) / span if span > 0 else 0.0  # intervals from the second frame
+    primed = camera.get("primed_s") or 0.0
+    span = camera["last_at"] - camera["first_at"] - primed
+    intervals = camera["out"] - (2 if primed else 1)  # from the second frame if it primed
+    return intervals / span if span > 0 and intervals > 0 else 0.0
 
 
 def interpreter_figures(case: str, rate: float, rt: dict[str, Any], ll: dict[str, Any]) -> None:
