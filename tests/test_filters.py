@@ -84,6 +84,20 @@ def test_keep_raw_keeps_the_first_unfiltered_images_through_a_chain() -> None:
     assert (b.depth == 0).all() and (a.depth > 0).any()
 
 
+def test_box_filter_blanks_a_larger_colour_image_through_the_resized_mask() -> None:
+    d = np.zeros((H, W), np.uint16)
+    d[100:200, 50:150] = 1500  # kept
+    d[300:320, 300:320] = 3000  # beyond z_max: cut, so its colour goes black
+    f = frame(d)
+    color = np.full((2 * H, 2 * W, 3), 200, np.uint8)  # colour at twice the depth's size
+    box = BoxFilter(u_min=0, u_max=W - 1, v_min=0, v_max=H - 1)
+    out = box.process("frames", f.replace(color=color))["frames"]
+    assert out.color.shape == color.shape
+    assert (out.color[600:640, 600:640] == 0).all()  # the cut pixels, scaled
+    assert (out.color[200:400, 100:300] == 200).all() and (out.color[0:10, 0:10] == 200).all()
+    assert (out.color == 0).sum() == 40 * 40 * 3
+
+
 def test_box_filter_rejects_crossed_bounds() -> None:
     with pytest.raises(ValidationError, match="u_min must not exceed u_max"):
         BoxFilter(u_min=300, u_max=200)

@@ -13,7 +13,13 @@ from typing import Any
 import numpy as np
 from pydantic import Field, model_validator
 
-from rvdslam.nodes.filters.base import FilterParams, ImageFilter, depth_limits
+from rvdslam.nodes.filters.base import (
+    FilterParams,
+    ImageFilter,
+    depth_limits,
+    in_range,
+    keep_where,
+)
 from rvdslam.nodes.lib.messages import RGBDFrame
 
 
@@ -50,24 +56,13 @@ class BoxFilter(ImageFilter):
         rows = slice(p.v_min, p.v_max + 1)
         cols = slice(p.u_min, p.u_max + 1)
         crop = msg.depth[rows, cols]
-        keep_crop = (crop >= lo) & (crop <= hi)
+        keep_crop = in_range(crop, lo, hi)
         depth = np.zeros_like(msg.depth)
-        depth[rows, cols] = np.where(keep_crop, crop, 0)
+        depth[rows, cols] = keep_where(crop, keep_crop)
         changes: dict[str, Any] = {"depth": depth}
         if p.blank_color and msg.color is not None:
-            keep = np.zeros(msg.depth.shape, dtype=bool)
+            keep = np.zeros(msg.depth.shape, dtype=np.uint8)
             # invalid (0) depth inside the box is not "cut": its colour stays
-            keep[rows, cols] = keep_crop | (crop == 0)
-            changes["color"] = blank_outside(msg.color, keep)
+            keep[rows, cols] = keep_crop | in_range(crop, 0, 0)
+            changes["color"] = keep_where(msg.color, keep)
         return changes
-
-
-def blank_outside(color: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """Colour with black where `keep` (depth-sized) is False; other sizes use a resized mask."""
-    import cv2
-
-    if keep.shape != color.shape[:2]:
-        keep = cv2.resize(
-            keep.view(np.uint8), (color.shape[1], color.shape[0]), interpolation=cv2.INTER_NEAREST
-        ).astype(bool)
-    return np.where(keep[..., None], color, np.zeros((), color.dtype))

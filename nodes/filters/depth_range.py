@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 from pydantic import Field
 
-from rvdslam.nodes.filters.base import FilterParams, ImageFilter, depth_limits
-from rvdslam.nodes.filters.box_filter import blank_outside
+from rvdslam.nodes.filters.base import (
+    FilterParams,
+    ImageFilter,
+    depth_limits,
+    in_range,
+    keep_where,
+)
 from rvdslam.nodes.lib.messages import RGBDFrame
 
 
@@ -29,8 +33,8 @@ class DepthRange(ImageFilter):
         p = self.params
         lo, hi = depth_limits(p.z_min, p.z_max, msg.depth_scale)
         d = msg.depth
-        keep = (d >= lo) & (d <= hi)
-        changes: dict[str, Any] = {"depth": np.where(keep, d, np.zeros((), d.dtype))}
+        keep = in_range(d, lo, hi)
+        changes: dict[str, Any] = {"depth": keep_where(d, keep)}
         if p.blank_color and msg.color is not None:
-            changes["color"] = blank_outside(msg.color, keep | (d == 0))
+            changes["color"] = keep_where(msg.color, keep | in_range(d, 0, 0))
         return changes
