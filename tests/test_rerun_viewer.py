@@ -107,7 +107,6 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     rows = rows_per_entity(path)
     per_frame = {
-        "/world/camera/image": N,  # pinhole (frustum)
         "/world/camera/image/color": N,
         "/world/camera/image/depth": N,
         "/input/color": N,
@@ -124,6 +123,7 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
     for entity, count in per_frame.items():
         assert rows[entity] == count, entity
     assert rows["/world/mesh"] == 3
+    assert rows["/world/camera/image"] == 1  # the frustum: once, the intrinsics never change
     assert "/plots/tracking/quality" not in rows  # NaN quality is not plotted
     assert "/plots/latency_ms/tracker" not in rows  # not in these statuses
     assert node.summary() == {
@@ -265,7 +265,7 @@ def test_image_every_thins_images_only(tmp_path: Path) -> None:
     node, path = run(tmp_path, image_every=3)
     rows = rows_per_entity(path)
     assert rows["/world/camera/image/depth"] == N // 3
-    assert rows["/world/camera/image"] == N and rows["/world/camera"] == N
+    assert rows["/world/camera/image"] == 1 and rows["/world/camera"] == N
     assert node.summary()["images"] == N // 3
 
 

@@ -144,6 +144,7 @@ class RerunViewer(Sink):
         self.gt_trajectory = Strip(GT_TRAJECTORY, chunk, [0, 200, 80], GT_LINE)
         self.last_gt_seq: int | None = None
         self._last_image = -float("inf")
+        self._pinhole: tuple[Any, ...] | None = None  # the intrinsics last logged
         self._last_flush = time.monotonic()
         self.now: tuple[int, float] = (0, 0.0)  # (seq, stamp) of the newest data message
         self.statuses: dict[str, dict[str, Any]] = {}  # node -> latest status, in arrival order
@@ -233,14 +234,19 @@ class RerunViewer(Sink):
     def _frame(self, f: RGBDFrame) -> None:
         rr, p = self.rr, self.params
         self.counts["frames"] += 1
-        self.rec.log(
-            IMAGE,
-            rr.Pinhole(
-                image_from_camera=f.K,
-                resolution=[f.width, f.height],
-                image_plane_distance=p.frustum_m,
-            ),
-        )
+        # the frustum only when the intrinsics change: the viewer shows the latest one at any
+        # time, and a Pinhole cost 0.63 ms to log, a quarter of the node's time a frame
+        pinhole = (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
+        if pinhole != self._pinhole:
+            self._pinhole = pinhole
+            self.rec.log(
+                IMAGE,
+                rr.Pinhole(
+                    image_from_camera=f.K,
+                    resolution=[f.width, f.height],
+                    image_plane_distance=p.frustum_m,
+                ),
+            )
         if f.gt_pose is not None:
             self._gt(f.seq, f.gt_pose)
         if not p.images or (self.counts["frames"] - 1) % p.image_every:
