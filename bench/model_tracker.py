@@ -10,6 +10,12 @@ On the same frames in one run, each tracker's ATE, RPE (1 frame), end drift and 
   `integrate`), with the same voxel size, truncation, block resolution and depth range;
 - the frame-to-frame trackers `difodo` and `rgbd_odometry` (PointToPlane).
 
+Besides RPE over one frame, RPE over 1 s (every pair of frames 1 s apart): drift the ATE's
+alignment hides. `--starts` reruns each tracker from later frames too (the trajectory from
+there to the end) and prints each run's ATE and the geometric mean of the ratios against
+Open3D's: on 50 frames one run's ATE moves by 0.1-0.4 mm with any setting, so one ratio
+decides little (redkitchen-50: 1 % behind from frame 0, 11 % over starts 0, 3, 6, 10, 15).
+
 Ratios are against Open3D's SLAM: `ATE x r` is Open3D's ATE / ours (> 1: ours more accurate),
 `Hz x r` ours / Open3D's (> 1: ours faster). Rates: `rate` frames per CPU second of the
 process (what another load on the machine cannot lower much), `rate_wall` per second. Sources: the shipped 60-frame arc
@@ -19,6 +25,7 @@ of spin, every `--stride`-th frame).
 
     .venv/bin/python bench/model_tracker.py [--source arc kitchen] [--voxel 0.005]
     .venv/bin/python bench/model_tracker.py --source scenario --degrees 90 --stride 3
+    .venv/bin/python bench/model_tracker.py --source kitchen --starts 0 3 6 10 15
 """
 
 from __future__ import annotations
@@ -138,6 +145,12 @@ def trackers(a: argparse.Namespace) -> dict[str, Runner]:
     }
 
 
+def start_ate(run: Runner, frames: list[RGBDFrame], a: argparse.Namespace) -> float:
+    """ATE [m] of a fresh run of `run` on `frames`, against their ground truth."""
+    ref = np.array([se3.inv(frames[0].gt_pose) @ f.gt_pose for f in frames])
+    return metrics.ate(ref, np.array(run(frames, a)[0])).trans_m.rmse
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -151,6 +164,13 @@ def main() -> None:
     parser.add_argument("--depth-max", type=float, default=3.0, help="[m]")
     parser.add_argument("--depth-diff", type=float, default=0.07, help="Open3D SLAM outlier [m]")
     parser.add_argument("--only", nargs="*", help="run only these trackers")
+    parser.add_argument(
+        "--starts",
+        nargs="*",
+        type=int,
+        default=[0],
+        help="also run from these frames to the end (ATE each, mean ratio)",
+    )
     a = parser.parse_args()  # fmt: skip
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     for source in a.source:
@@ -159,6 +179,7 @@ def main() -> None:
         h, w = frames[0].depth.shape
         print(f"# {source}: {len(frames)} frames {w}x{h}, voxel {a.voxel * 1000:g} mm", flush=True)
         peer: dict[str, float] = {}
+        peer_starts: dict[int, float] = {}
         for name, run in trackers(a).items():
             if a.only and name not in a.only:
                 continue
@@ -170,14 +191,28 @@ def main() -> None:
             hz_wall = len(frames) / (time.perf_counter() - t0)
             ate = metrics.ate(ref, est).trans_m.rmse
             rpe = metrics.rpe(ref, est, delta=1)
+            stamps = np.array([f.stamp for f in frames])
+            second = metrics.rpe(ref, est, 1.0, "seconds", stamps, all_pairs=True)
             drift = metrics.end_drift(ref, est).trans_m
             if name == "open3d_slam":
-                peer = {"ate": ate, "hz": hz, "drift": drift}
+                peer = {
+                    "ate": ate,
+                    "hz": hz,
+                    "drift": drift,
+                    "rpe_1s_trans": second.trans_m.rmse,
+                    "rpe_1s_rot": second.rot_deg.rmse,
+                }
             vs = "open3d_slam" if peer and name != "open3d_slam" else None
             tag = f"{source}.{name}"
             figure(f"{tag}.ate", ate * 1000, "mm", peer["ate"] / ate if vs else None, vs)
             figure(f"{tag}.rpe_trans", rpe.trans_m.rmse * 1000, "mm")
             figure(f"{tag}.rpe_rot", rpe.rot_deg.rmse, "deg")
+            for key, value, unit, scale in (
+                ("rpe_1s_trans", second.trans_m.rmse, "mm", 1000),
+                ("rpe_1s_rot", second.rot_deg.rmse, "deg", 1),
+            ):
+                ratio = peer[key] / value if vs and value > 0 else None
+                figure(f"{tag}.{key}", value * scale, unit, ratio, vs)
             figure(
                 f"{tag}.end_drift", drift * 1000, "mm", peer["drift"] / drift if vs else None, vs
             )
@@ -186,6 +221,17 @@ def main() -> None:
             figure(f"{tag}.rate_wall", hz_wall, "Hz")
             for phase, ms in phases.items():  # CPU of the tracking thread per frame
                 figure(f"{tag}.{phase}_cpu", ms, "ms")
+            later = [s for s in a.starts if 0 < s < len(frames) - 2]
+            if later:
+                ates = {0: ate, **{s: start_ate(run, frames[s:], a) for s in later}}
+                if name == "open3d_slam":
+                    peer_starts = ates
+                for s, x in ates.items():
+                    r = peer_starts[s] / x if vs and s in peer_starts else None
+                    figure(f"{tag}.ate_from_{s}", x * 1000, "mm", r, vs)
+                if vs and peer_starts:
+                    logs = [np.log(peer_starts[s] / x) for s, x in ates.items() if s in peer_starts]
+                    figure(f"{tag}.ate_starts_ratio", float(np.exp(np.mean(logs))), "", None)
         print(f"# load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
 
 

@@ -8,6 +8,10 @@ target frame) read with `tum_reader` and box-filtered (v_max 380 cuts the lab fl
 
 from __future__ import annotations
 
+import math
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -208,3 +212,32 @@ def test_depth_raycast_matches_open3d(arc: list[RGBDFrame]) -> None:
     diff = np.abs(ours - theirs)[both]
     assert both.sum() > 0.93 * either.sum()
     assert np.median(diff) < 0.0025 and abs(np.median((ours - theirs)[both])) < 0.0005
+
+
+def test_bench_compares_runs_from_later_starts(kitchen: list[RGBDFrame]) -> None:
+    """`bench/model_tracker.py --starts`: each tracker's ATE from every start, its ratio to
+    Open3D's dense SLAM and their geometric mean; and RPE over 1 s (10 mm voxels: fast; the
+    process is real, its figures are read back from its output)."""
+    cmd = [sys.executable, str(REPO / "bench" / "model_tracker.py"), "--source", "kitchen"]
+    cmd += ["--voxel", "0.01", "--only", "open3d_slam", "model_tracker_difodo"]
+    out = subprocess.run(cmd + ["--starts", "0", "40"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    lines = {
+        ln.split()[0]: ln.split()[1:]
+        for ln in out.stdout.splitlines()
+        if ln.strip()[:1] not in ("", "#")
+    }
+    ours, peer = "kitchen.model_tracker_difodo", "kitchen.open3d_slam"
+    assert lines[f"{ours}.ate_from_0"][0] == lines[f"{ours}.ate"][0]  # the run from frame 0
+    ratios = []
+    for start in (0, 40):
+        ate, peer_ate = (
+            float(lines[f"{ours}.ate_from_{start}"][0]),
+            float(lines[f"{peer}.ate_from_{start}"][0]),
+        )
+        ratio = float(lines[f"{ours}.ate_from_{start}"][2].lstrip("x"))
+        assert ratio == pytest.approx(peer_ate / ate, rel=2e-3)  # printed to 3 digits
+        ratios.append(ratio)
+    mean = float(lines[f"{ours}.ate_starts_ratio"][0])
+    assert mean == pytest.approx(math.sqrt(ratios[0] * ratios[1]), rel=5e-3)
+    assert float(lines[f"{ours}.rpe_1s_rot"][0]) > 0 and f"{ours}.rpe_1s_trans" in lines
