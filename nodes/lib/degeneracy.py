@@ -118,13 +118,18 @@ class Constraint:
         """The direction about the pivot (x .. rz) the weakest eigenvector leans on most."""
         return DIRECTIONS[int(np.argmax(np.abs(self.vectors[:, 0])))]
 
+    def coordinates(self, delta: np.ndarray) -> np.ndarray:
+        """`delta` (x y z rx ry rz about the camera) about the pivot, rotations scaled to
+        metres: the coordinates `vectors` are in."""
+        s = np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m, self.lever_m])
+        return np.linalg.solve(about_pivot(self.pivot), delta) * s
+
     def project(self, delta: np.ndarray) -> np.ndarray:
         """`delta` (x y z rx ry rz about the camera) without its unconstrained components."""
-        A = about_pivot(self.pivot)
         s = np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m, self.lever_m])
         V = self.vectors[:, self.constrained]
-        scaled = np.linalg.solve(A, delta) * s
-        return A @ ((V @ (V.T @ scaled)) / s)
+        scaled = self.coordinates(delta)
+        return about_pivot(self.pivot) @ ((V @ (V.T @ scaled)) / s)
 
 
 def analyse(information: np.ndarray, pivot: np.ndarray, lever_m: float, ratio: float) -> Constraint:
