@@ -44,8 +44,10 @@ and `loop_candidates` multi-scale loop ICPs; an optimisation only after a new lo
 Memory: one down-sampled cloud per key frame (the images go to the mapper).
 
 Never worse than the odometry: ICP replaces the tracker's step only where it disagrees beyond
-the noise (`edge_agree_*`), an edge ICP could not check claims almost no information, and
-corrections are measured at the view (`nodes/lib/alignment.py`). The parts live in
+the noise (`edge_agree_*`), an edge ICP could not check claims almost no information,
+corrections are measured at the view (`nodes/lib/alignment.py`), and with no loop kept the
+steps give a tracker whose errors cancel its motion back where the clouds are weak
+(`nodes/lib/step_errors.py`). The parts live in
 `nodes/lib/keyframe_cloud.py` (clouds, overlap), `nodes/lib/edge_information.py`,
 `nodes/lib/alignment.py` (checked ICP, rivals), `nodes/lib/graph_refinement.py`,
 `nodes/lib/motion_prior.py` and `pose_graph_params.py`.
@@ -63,6 +65,7 @@ import numpy as np
 
 from rvdslam.nodes.lib import alignment, degeneracy, graph_refinement, motion_prior, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
+from rvdslam.nodes.lib import step_errors as steps
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
 from rvdslam.nodes.lib.edge_information import (
     constrained_only,
@@ -149,6 +152,10 @@ class PoseGraph(Processor):
         self.unchecked: set[tuple[int, int]] = set()  # odometry edges ICP could not check
         self.anchored: set[tuple[int, int]] = set()  # edges of an anchored tracker's poses
         self.refined: set[tuple[int, int]] = set()  # odometry edges that took ICP's answer
+        self.step_corrections = steps.StepCorrections()  # ICP's of the tracker's steps
+        # refined steps with the tracker's motion where the clouds are weak (`_tracker_where_weak`)
+        self.weak_steps: dict[tuple[int, int], np.ndarray] = {}
+        self.tracker_steps: dict[str, Any] | None = None  # what `_tracker_where_weak` did
         self._segment = 0  # `KeyFrame.segment` of the next key frame
         self.process_s = 0.0
         # CPU of the calling thread: the wall rate under a loaded machine says little (ICP
@@ -274,10 +281,16 @@ class PoseGraph(Processor):
         T, weight = guess, 1.0
         if p.refine_edges:
             check = self.align(kf, prev, guess, p.edge_max_dist)
-            if check.accepted and not self._agrees(check):
-                T, _ = self._constrained(check.T_target_source, guess, kf, prev)
-                self.refined.add((kf.index, prev.index))
-            elif not check.accepted:
+            if check.accepted:
+                icp = check.T_target_source
+                info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], icp)
+                weak = constraint(info, prev.cloud, p.anchored_ratio)
+                self.step_corrections.add(weak, se3.log(icp @ se3.inv(guess)))
+                if not self._agrees(check):
+                    T, _ = self._constrained(icp, guess, kf, prev, info)
+                    self.refined.add((kf.index, prev.index))
+                    self.weak_steps[(kf.index, prev.index)] = keep_guess(icp, guess, weak)
+            else:
                 weight = UNCHECKED_WEIGHT
                 self.unchecked.add((kf.index, prev.index))
         info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
@@ -310,18 +323,59 @@ class PoseGraph(Processor):
         self.anchored.add((kf.index, older.index))
 
     def _constrained(
-        self, T: np.ndarray, guess: np.ndarray, kf: KeyFrame, prev: KeyFrame
+        self,
+        T: np.ndarray,
+        guess: np.ndarray,
+        kf: KeyFrame,
+        prev: KeyFrame,
+        info: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """ICP's answer in the directions its data constrains (`edge_degenerate_ratio`), the
         `guess` in the others (a sphere's rotation, the stage's roll), as a left correction
         of the guess in `prev`'s frame, where the information's points are; and the
-        information of the answer without the unconstrained directions."""
+        information of the answer (`info`, if already computed at `T`) without the
+        unconstrained directions."""
         p = self.params
-        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
+        if info is None:
+            info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
         weak = constraint(info, prev.cloud, p.edge_degenerate_ratio)
         if not weak.degenerate:
             return T, info
         return keep_guess(T, guess, weak), constrained_only(info, weak)
+
+    def _tracker_where_weak(self) -> list[tuple[str, Any]]:
+        """With no loop kept the graph is the chain of its steps, and has no evidence
+        against the tracker beyond them. If ICP's corrections of the steps say the tracker's
+        errors cancel (`step_errors`: variance ratio over `cancel_horizon` steps below
+        `cancel_ratio`), the refined steps take the tracker's motion back in the directions
+        their clouds constrain weakly (below `anchored_ratio`) and the key frames are
+        chained again; their poses out on `keyframe_poses` if so.
+
+        The model tracker on the nutating upper stage at 10 deg/s (no loop candidate all run):
+        ICP's steps were more accurate than the tracker's (0.34 against 0.69 deg on average),
+        but chained they made 67.9 mm ATE, end 120.8 mm / 3.80 deg, of the tracker's 28.0 mm,
+        49.9 mm / 1.06 deg, their roll errors adding up where the tracker's cancel (variance
+        ratio 0.75); with the tracker's motion below 0.02: 25.8 mm, 38.1 mm / 0.81 deg (the
+        tracker's poses outright: 28.0 mm)."""
+        p = self.params
+        ratio = self.step_corrections.variance_ratio(p.cancel_horizon)
+        cancel = ratio is not None and ratio < p.cancel_ratio
+        apply = cancel and not self.loops and not self.loops_pruned  # the poses are the chain
+        self.tracker_steps = {
+            "variance_ratio": None if ratio is None else round(ratio, 4),
+            "applied": apply,
+        }
+        if not apply:
+            return []
+        for e in self.graph.edges:
+            T = self.weak_steps.get((e.source_node_id, e.target_node_id))
+            if T is not None:
+                e.transformation = T
+        chain = {(e.source_node_id, e.target_node_id): e for e in self.graph.edges}
+        for k in self.keyframes[1:]:
+            step = np.array(chain[(k.index, k.index - 1)].transformation)
+            self.graph.nodes[k.index].pose = self.node_pose(k.index - 1) @ step
+        return self._keyframe_poses()
 
     def _agrees(self, check: Alignment) -> bool:
         """ICP's correction is within `edge_agree_*`: the tracker's step is kept."""
@@ -747,6 +801,7 @@ class PoseGraph(Processor):
             "optimisations": self.optimisations,
             "refinement": None if self.refinement is None else self.refinement.summary(),
             "motion_prior": self.prior,
+            "tracker_steps": self.tracker_steps,
             "process_ms_mean": 1000 * self.process_s / n if n else None,
             "rate_hz": n / self.process_s if self.process_s else None,
             "cpu_rate_hz": n / self.process_cpu_s if self.process_cpu_s else None,

@@ -131,13 +131,30 @@ class PoseGraphParams(Params):
         ge=0,
         lt=1,
         description="anchored tracker: its edges claim the directions where the clouds' "
-        "alignment carries less than this fraction of the strongest's information [1]",
+        "alignment carries less than this fraction of the strongest's information; with no "
+        "loop kept, a tracker whose errors cancel keeps them (`cancel_ratio`) [1]",
     )
     anchored_weight: float = Field(
         10.0,
         ge=0,
         description="anchored tracker: each such edge's information relative to a step "
         "edge's (the same for every span: the error does not grow with it) [1]",
+    )
+    cancel_horizon: int = Field(
+        8,
+        ge=1,
+        description="no loop kept: ICP's corrections of the tracker's steps summed over this "
+        "many steps tell whether its errors cancel (`nodes/lib/step_errors.py`) [1]",
+    )
+    # At 8 steps (`nodes/lib/step_errors.py`): the model tracker on the nutating stage 0.75
+    # (its graph 67.9 -> 25.8 mm, odometry 28.0), KISS-ICP there 3.06 (its steps' 91.1 mm
+    # kept, odometry 1,151); the ratio is noisy at a revolution's 60-70 steps (about 0.35 for
+    # independent errors), so the bound sits below 1, and only where most steps are weak
+    cancel_ratio: float = Field(
+        0.85,
+        ge=0,
+        description="no loop kept: below this variance ratio the tracker's errors cancel, and "
+        "the refined steps keep its motion where the clouds are weak (`anchored_ratio`) [1]",
     )
     loop_angle_deg: float = Field(
         25.0, gt=0, le=90, description="loop candidate: viewing directions within this [deg]"
