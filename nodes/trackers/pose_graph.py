@@ -621,8 +621,9 @@ class PoseGraph(Processor):
     def finish(self) -> Emitted:
         """The last tracked frame becomes a key frame (so the end of the run is aligned and
         loop-checked too); once a loop is closed the graph is refined and, if the refinement
-        is kept, given the motion prior, each behind the post-check (`_checked`); then the
-        whole corrected trajectory goes out on `trajectory`."""
+        is kept, given the motion prior, each behind the post-check (`_checked`); with no loop
+        kept, the tracker's motion where the clouds are weak if its errors cancel
+        (`_tracker_where_weak`); then the whole corrected trajectory goes out on `trajectory`."""
         out: list[tuple[str, Any]] = []
         tail, self._tail = self._tail, None
         if tail is not None and self.keyframes:
@@ -637,6 +638,8 @@ class PoseGraph(Processor):
             if refined and self.params.motion_prior:  # fitted to refined poses, as measured
                 self._checked(self._motion_prior)
             out += self._keyframe_poses()
+        else:
+            out += self._tracker_where_weak()
         trajectory = self.corrected_trajectory()
         if refined and self.params.refine_interpolate:  # measured on refined graphs only
             trajectory = self._between_key_frames(trajectory)
