@@ -63,6 +63,7 @@ def replay(point: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     s = graph.summary()
     out["loops"] = (s["loops_kept"], s["loops_reverted"], s["keyframes"])
     out["prior"] = s["motion_prior"]
+    out["tracker_steps"] = s["tracker_steps"]
     return out
 
 
@@ -96,6 +97,7 @@ def main() -> None:
             figure(f"{name}.end_drift_rot", drift.rot_deg, "deg")
         print(f"#   loops kept / reverted / key frames: {r['loops']}", flush=True)
         print(f"#   motion prior: {r['prior']}", flush=True)
+        print(f"#   tracker steps (no loop kept): {r['tracker_steps']}", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Issue 12: the pose graph never worse than the odometry it was given, on the hardest library
-target at a high spin rate - the upper stage (near-symmetric, its roll invisible end-on) at
-30 deg/s over one revolution (180 frames), the real model tracker, the shipped default graph's
-params (`graphs/default.yaml`: scenario, box filter, tracker, pose graph).
+target - the upper stage (near-symmetric, its roll invisible end-on) spinning at 30 deg/s over
+one revolution (180 frames), and tumbling at 10 deg/s (540 frames: no loop to close), the real
+model tracker, the shipped default graph's params (`graphs/default.yaml`: scenario, box
+filter, tracker, pose graph).
 """
 
 from __future__ import annotations
@@ -33,11 +34,13 @@ def errors(gt: np.ndarray, est: np.ndarray) -> tuple[float, float, float]:
     return metrics.ate(gt, est, "se3").trans_m.rmse, drift.trans_m, drift.rot_deg
 
 
-def stage_run(tracker: Any, graph_params: dict[str, Any]) -> dict[str, Any]:
+def stage_run(
+    tracker: Any, graph_params: dict[str, Any], motion: str = "spin", rate_dps: float = SPIN_DPS
+) -> dict[str, Any]:
     """One revolution of the upper stage through the box filter, `tracker` and the pose graph."""
     camera = shipped("camera")
     camera.pop("target_path", None)
-    camera.update(target="upper_stage", spin_rate_dps=SPIN_DPS, duration_deg=360.0)
+    camera.update(target="upper_stage", motion=motion, spin_rate_dps=rate_dps, duration_deg=360.0)
     scenario, box = Scenario(**camera), BoxFilter(**shipped("box"))
     graph = PoseGraph(**graph_params)
     gt, odom = [], []
@@ -73,4 +76,22 @@ def test_never_worse_than_its_odometry_on_the_spinning_stage() -> None:
           f" graph {ate1 * 1e3:.1f} mm, {dt1 * 1e3:.1f} mm / {dr1:.2f} deg;"
           f" loops kept {s['loops_kept']}, reverted {s['loops_reverted']}")  # fmt: skip
     assert s["loops_kept"] >= 1  # the revolution was closed, not merely left alone
+    assert ate1 <= ate0 and dt1 <= dt0 and dr1 <= dr0
+
+
+def test_never_worse_than_its_odometry_on_the_tumbling_stage() -> None:
+    """The stage tumbling (torque-free, nutating) at 10 deg/s: no view comes back within a
+    loop candidate's reach, so the graph is the chain of its key-frame steps. ICP's steps are
+    the more accurate one by one, but their roll errors add up where the frame-to-model
+    tracker's cancel; ICP's corrections of the tracker's steps say so (`step_errors`), and the
+    steps keep the tracker's motion where the clouds are weak. Measured (code of 710478f): odometry
+    ATE 28.0 mm, end 49.9 mm / 1.06 deg; graph 25.8 mm, 38.1 mm / 0.81 deg; the steps as they
+    were (`cancel_ratio` 0) 67.9 mm, 120.8 mm / 3.80 deg."""
+    run = stage_run(ModelTracker(**shipped("tracker")), shipped("graph"), "tumble", 10.0)
+    (ate0, dt0, dr0), (ate1, dt1, dr1) = run["odometry"], run["graph"]
+    s = run["summary"]
+    print(f"odometry ATE {ate0 * 1e3:.1f} mm, end {dt0 * 1e3:.1f} mm / {dr0:.2f} deg;"
+          f" graph {ate1 * 1e3:.1f} mm, {dt1 * 1e3:.1f} mm / {dr1:.2f} deg;"
+          f" loops kept {s['loops_kept']}, tracker steps {s['tracker_steps']}")  # fmt: skip
+    assert s["loops_kept"] == 0 and s["tracker_steps"]["applied"]
     assert ate1 <= ate0 and dt1 <= dt0 and dr1 <= dr0
