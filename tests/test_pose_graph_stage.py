@@ -84,7 +84,7 @@ def test_never_worse_than_its_odometry_on_the_tumbling_stage() -> None:
     loop candidate's reach, so the graph is the chain of its key-frame steps. ICP's steps are
     the more accurate one by one, but their roll errors add up where the frame-to-model
     tracker's cancel; ICP's corrections of the tracker's steps say so (`step_errors`), and the
-    steps keep the tracker's motion where the clouds are weak. Measured (code of 1ee0435): odometry
+    steps keep the tracker's motion where the clouds are weak. Measured (code of 61b497c): odometry
     ATE 28.0 mm, end 49.9 mm / 1.06 deg; graph 25.8 mm, 38.1 mm / 0.81 deg; the steps as they
     were (`cancel_ratio` 0) 67.9 mm, 120.8 mm / 3.80 deg."""
     run = stage_run(ModelTracker(**shipped("tracker")), shipped("graph"), "tumble", 10.0)
