@@ -5,7 +5,10 @@ frames 0.5 s apart (240 deg). The first 12 key frames' clouds constrain every di
 their steps are exact; the later steps carry roll noise (0.5 deg a step about the line of
 sight) that their information says is nearly unobserved, as on the upper stage's end-on disc.
 The prior fitted on the first 12 must pull the roll back; a motion that is not one constant
-twist (its axis precessing 90 deg over the run) must get a weak prior.
+twist (its axis precessing 90 deg over the run) must get a weak prior, and none beyond the
+misfit bound. When every key frame qualifies but the later steps' roll is wrong (the upper
+stage's side views: their clouds pass the self test, their roll still adds up), the fit to the
+graph's edges in their own information must still find the true twist.
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ registration = o3d.pipelines.registration
 KEYS, GOOD, DT = 48, 12, 0.5
 RATE = np.radians(10.0)
 STRONG = np.array([1e4, 1e4, 1e4, 1e6, 1e6, 1e6])  # Open3D order: rx ry rz x y z
-WEAK_ROLL = STRONG * np.array([1, 1, 1e-5, 1, 1, 1])
 
 
 def body_twist(axis: np.ndarray) -> np.ndarray:
@@ -42,8 +44,17 @@ def precessing() -> list[np.ndarray]:
     return poses
 
 
-def chained_graph(truth: list[np.ndarray], seed: int) -> registration.PoseGraph:
-    """Odometry edges of `truth`, roll noise on the steps after GOOD, nodes chained from them."""
+def chained_graph(
+    truth: list[np.ndarray],
+    seed: int,
+    roll_deg: float = 0.0,
+    noisy_from: int = GOOD,
+    turning: bool = False,
+) -> registration.PoseGraph:
+    """Odometry edges of `truth`, roll noise (mean `roll_deg`) on the steps from `noisy_from`
+    about the line of sight, where their information is weak (`turning`: every other step
+    about the camera's x instead, as the weak direction turns with the view), nodes chained
+    from them."""
     rng = np.random.default_rng(seed)
     graph = registration.PoseGraph()
     graph.nodes.append(registration.PoseGraphNode(truth[0]))
@@ -51,9 +62,12 @@ def chained_graph(truth: list[np.ndarray], seed: int) -> registration.PoseGraph:
     for k in range(KEYS - 1):
         step = se3.inv(truth[k]) @ truth[k + 1]
         info = STRONG
-        if k >= GOOD:
-            step = step @ se3.exp(np.array([0, 0, 0, 0, 0, np.radians(rng.normal(0, 0.5))]))
-            info = WEAK_ROLL
+        if k >= noisy_from:
+            axis = 0 if turning and k % 2 else 2  # rx or rz (Open3D order)
+            noise = np.zeros(6)
+            noise[3 + axis] = np.radians(rng.normal(roll_deg, 0.5))
+            step = step @ se3.exp(noise)
+            info = STRONG * np.where(np.arange(6) == axis, 1e-5, 1.0)
         T = T @ step
         graph.nodes.append(registration.PoseGraphNode(T))
         graph.edges.append(registration.PoseGraphEdge(k + 1, k, step, np.diag(info), False))
@@ -85,20 +99,32 @@ def rotation_error_deg(truth: list[np.ndarray], est: list[np.ndarray]) -> float:
     )
 
 
-def fitted(poses: list[np.ndarray]) -> motion_prior.Fit | None:
-    good = np.arange(KEYS) < GOOD
+def edges_of(graph: registration.PoseGraph) -> list[motion_prior.Edge]:
+    return [
+        (e.source_node_id, e.target_node_id, np.array(e.transformation), np.array(e.information))
+        for e in graph.edges
+    ]
+
+
+def fitted(
+    graph: registration.PoseGraph, good: np.ndarray | None = None
+) -> motion_prior.Fit | None:
+    good = np.arange(KEYS) < GOOD if good is None else good
     stamps = DT * np.arange(KEYS)
-    return motion_prior.fit(poses, stamps, good, np.zeros(KEYS, int), span=6, min_steps=5)
+    return motion_prior.fit(
+        poses_of(graph), stamps, good, np.zeros(KEYS, int), 6, 5, edges_of(graph)
+    )
 
 
 def test_the_prior_pulls_the_unobserved_roll_back() -> None:
     truth = constant_spin()
     graph = chained_graph(truth, seed=1)
     before = rotation_error_deg(truth, poses_of(graph))
-    model = fitted(poses_of(graph))
+    model = fitted(graph)
     assert model is not None and model.steps == GOOD - 1
-    assert np.allclose(model.twist, se3.log(se3.inv(truth[0]) @ truth[1]) / DT, atol=1e-9)
-    assert model.misfit_deg < 1e-6 and model.weight(1.0) > 0.999
+    # the noisy steps' edges enter the fit too, at 1e-5 of the information in their roll
+    assert np.allclose(model.twist, se3.log(se3.inv(truth[0]) @ truth[1]) / DT, atol=1e-5)
+    assert model.misfit_deg < 1e-3 and model.weight(1.0, 1.0) > 0.999
 
     def claim(s: int, t: int, T: np.ndarray) -> np.ndarray | None:
         if s <= GOOD:  # both ends well observed: nothing to claim
@@ -117,7 +143,9 @@ def test_the_prior_pulls_the_unobserved_roll_back() -> None:
 
 def test_no_edges_across_lost_tracking() -> None:
     truth = constant_spin()
-    model = fitted(truth)
+    model = motion_prior.fit(
+        truth, DT * np.arange(KEYS), np.ones(KEYS, bool), np.zeros(KEYS, int), 6, 5, []
+    )
     assert model is not None
     graph = registration.PoseGraph()
     segments = (np.arange(KEYS) >= 20).astype(int)
@@ -130,12 +158,32 @@ def test_no_edges_across_lost_tracking() -> None:
 
 def test_a_motion_that_is_not_one_twist_gets_a_weak_prior() -> None:
     truth = precessing()
-    model = motion_prior.fit(
-        truth, DT * np.arange(KEYS), np.ones(KEYS, bool), np.zeros(KEYS, int), 6, 5
-    )
+    stamps, segments = DT * np.arange(KEYS), np.zeros(KEYS, int)
+    model = motion_prior.fit(truth, stamps, np.ones(KEYS, bool), segments, 6, 5, [])
     assert model is not None
-    print(f"misfit {model.misfit_deg:.2f} deg, weight {model.weight(1.0):.3f}")
-    assert model.weight(1.0) < 0.2
+    print(f"misfit {model.misfit_deg:.2f} deg, weight {model.weight(1.0, 10.0):.3f}")
+    assert model.weight(1.0, 10.0) < 0.2
+    assert model.weight(1.0, 0.5 * model.misfit_deg) == 0.0  # beyond the bound: no prior
     # too few well-observed steps: no fit at all
     few = np.arange(KEYS) < 3
-    assert motion_prior.fit(truth, DT * np.arange(KEYS), few, np.zeros(KEYS, int), 6, 5) is None
+    assert motion_prior.fit(truth, stamps, few, segments, 6, 5, []) is None
+
+
+def test_the_fit_to_the_edges_ignores_the_poses_weak_roll() -> None:
+    truth = constant_spin()
+    # a roll drift on every step, its weak direction turning from step to step
+    graph = chained_graph(truth, seed=2, roll_deg=0.5, noisy_from=0, turning=True)
+    eta = se3.log(se3.inv(truth[0]) @ truth[1]) / DT
+    everyone = np.ones(KEYS, bool)  # every key frame passes the self test
+    model = fitted(graph, everyone)
+    assert model is not None
+    stamps, steps = DT * np.arange(KEYS), []
+    for k in range(KEYS - 1):  # what the poses' steps alone say (the fit's start)
+        steps.append(se3.log(se3.inv(poses_of(graph)[k]) @ poses_of(graph)[k + 1]) / DT)
+    start = np.median(np.array(steps), axis=0)
+    err_start = np.degrees(np.linalg.norm(start[3:] - eta[3:]))
+    err_fit = np.degrees(np.linalg.norm(model.twist[3:] - eta[3:]))
+    print(f"rotation rate error: steps' median {err_start:.4f}, edges {err_fit:.5f} deg/s")
+    assert err_start > 0.05  # the roll drift biases the median of the steps
+    assert err_fit < 0.01 * err_start
+    assert np.allclose(motion_prior.fit_edges(start, stamps, []), start)  # no edge: the start

@@ -4,16 +4,19 @@ A target spinning about a fixed axis, seen from a camera that holds its station,
 camera in the target's (map) frame as T(t) = exp(t zeta) T(0) for one map-frame twist zeta; in
 the camera's own frame that is one constant body twist eta = Ad(T(0)^-1) zeta, so the relative
 pose of any two key frames is T_i^-1 T_j = exp((t_j - t_i) eta), whatever the key frames'
-poses. Once the loops are closed and the graph refined, `fit` takes eta from the steps between
+poses. Once the loops are closed and the graph refined, `fit` starts eta from the steps between
 key frames whose own clouds constrain all six directions (a per-component median of their
-per-second twists: robust to a wrong step), and measures how well one twist explains the run:
-the median rotation by which the graph's relative poses of those key frames, up to `span`
-apart, depart from the model's (`misfit_deg`). A constant spin leaves only the graph's noise
-there; a tumble, or a hand-held camera, departs by more the longer the span, and `weight`
-falls with the misfit. `add_edges` then puts edges in the pose graph carrying the model's
-relative pose in the directions the clouds leave weak (the stage's roll end-on, every rotation
-of the bare sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds
-dynamics factors.
+per-second twists: robust to a wrong step) and takes it to the twist that best explains every
+edge of the graph in that edge's own information (robust least squares): the loops, a
+revolution long, pin the rate, and the clouds' strong directions the axis, while the errors
+the graph's poses carry in their weak directions (the stage's roll) do not enter. It measures
+how well one twist explains the run: the median rotation by which the graph's relative poses
+of the well-constrained key frames, up to `span` apart, depart from the model's
+(`misfit_deg`). A constant spin leaves only the graph's noise there; a tumble, or a hand-held
+camera, departs by more the longer the span, and `weight` falls with the misfit, to nothing
+beyond a bound. `add_edges` then puts edges in the pose graph carrying the model's relative
+pose in the directions the clouds leave weak (the stage's roll, every rotation of the bare
+sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds dynamics factors.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rvdslam.nodes.lib import se3
+from rvdslam.nodes.lib.edge_information import O3D_ORDER
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -46,9 +50,12 @@ class Fit:
         """T_i^-1 T_j predicted for key frames `seconds` apart."""
         return se3.exp(self.twist * seconds)
 
-    def weight(self, misfit_ref_deg: float) -> float:
+    def weight(self, misfit_ref_deg: float, misfit_max_deg: float) -> float:
         """The prior's weight, 1 for a perfect fit, halved at `misfit_ref_deg` of misfit and
-        falling with its square beyond: a run that is not one constant twist gets a weak one."""
+        falling with its square beyond, 0 beyond `misfit_max_deg`: a run that is not one
+        constant twist gets none."""
+        if self.misfit_deg > misfit_max_deg:
+            return 0.0
         return 1.0 / (1.0 + (self.misfit_deg / misfit_ref_deg) ** 2)
 
     def summary(self) -> dict[str, Any]:
@@ -65,6 +72,10 @@ def _good_in_one_stretch(good: np.ndarray, segments: np.ndarray, i: int, j: int)
     return bool(good[i] and good[j] and segments[i] == segments[j])
 
 
+# An edge of the pose graph: (source, target, T_target_source, 6x6 information, Open3D order)
+Edge = tuple[int, int, np.ndarray, np.ndarray]
+
+
 def fit(
     poses: list[np.ndarray],
     stamps: np.ndarray,
@@ -72,11 +83,17 @@ def fit(
     segments: np.ndarray,
     span: int,
     min_steps: int,
+    edges: list[Edge],
 ) -> Fit | None:
-    """The constant body twist of the key frames' `poses` (T_map_camera) at `stamps` [s],
-    from the steps between consecutive key frames that are both `good` (their clouds constrain
-    every direction) and in one `segments` stretch; None with fewer than `min_steps` of them.
-    The misfit is measured on every such pair up to `span` key frames apart."""
+    """The constant body twist of the key frames' `poses` (T_map_camera) at `stamps` [s]:
+    started from the steps between consecutive key frames that are both `good` (their clouds
+    constrain every direction) and in one `segments` stretch (None with fewer than
+    `min_steps` of them), then fitted to the graph's `edges` (`fit_edges`). The misfit is
+    measured on every such pair up to `span` key frames apart.
+
+    Fitted to the edges rather than the poses' steps alone (replays of the 10 deg/s study's
+    model-tracker runs, rate against the true 10 deg/s): upper_stage 10.023 -> 10.0001 deg/s,
+    cubesat 10.0011 -> 10.0005, geo 10.0084 -> 10.0001, debris 10.0144 -> 10.0011."""
     stamps = np.asarray(stamps, dtype=float)
     twists = []
     for i in range(len(poses) - 1):
@@ -85,7 +102,7 @@ def fit(
             twists.append(se3.log(se3.inv(poses[i]) @ poses[i + 1]) / dt)
     if len(twists) < min_steps:
         return None
-    twist = np.median(np.array(twists), axis=0)
+    twist = fit_edges(np.median(np.array(twists), axis=0), stamps, edges)
     misfits = []
     for i in range(len(poses)):
         for j in range(i + 1, min(i + span + 1, len(poses))):
@@ -94,6 +111,27 @@ def fit(
                 graph = se3.inv(poses[i]) @ poses[j]
                 misfits.append(np.degrees(se3.rotation_angle(se3.inv(model) @ graph)))
     return Fit(twist, len(twists), len(misfits), float(np.median(misfits)))
+
+
+def fit_edges(start: np.ndarray, stamps: np.ndarray, edges: list[Edge]) -> np.ndarray:
+    """The body twist per second, from `start`, whose relative poses exp((t_s - t_t) eta)
+    best match the `edges`' T_target_source, each residual whitened by its edge's information
+    (so an edge counts only where its data constrains it) under a soft-L1 loss (a wrong edge
+    counts less than with squares)."""
+    from scipy.optimize import least_squares
+
+    rows = []
+    for s, t, T, info in edges:
+        root = np.linalg.cholesky(np.asarray(info)[np.ix_(O3D_ORDER, O3D_ORDER)]).T
+        rows.append((se3.inv(np.asarray(T)), float(stamps[s] - stamps[t]), root))
+    if not rows:
+        return start
+
+    def residuals(eta: np.ndarray) -> np.ndarray:
+        return np.concatenate([R @ se3.log(T_inv @ se3.exp(eta * dt)) for T_inv, dt, R in rows])
+
+    scale = np.abs(start) + 1e-3  # the twist's components differ by orders of magnitude
+    return np.asarray(least_squares(residuals, start, loss="soft_l1", x_scale=scale).x)
 
 
 # (source j, target i, predicted T_i^-1 T_j) -> the edge's 6x6 information, None: no edge

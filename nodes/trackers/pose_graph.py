@@ -716,10 +716,11 @@ class PoseGraph(Processor):
         ]
 
     def _motion_prior(self) -> dict[str, Any] | None:
-        """Fit one constant twist to the refined key frames whose own clouds constrain every
-        direction (`motion_prior.fit`), add edges carrying its relative poses between key
-        frames up to `prior_span` apart in the directions their clouds leave weak (below
-        `prior_ratio`), weighted by the fit (`prior_weight` times `Fit.weight`), and optimise.
+        """Fit one constant twist to the refined graph (`motion_prior.fit`: started from the
+        key frames whose own clouds constrain every direction, fitted to every edge), add
+        edges carrying its relative poses between key frames up to `prior_span` apart in the
+        directions their clouds leave weak (below `prior_claim_ratio`), weighted by the fit
+        (`prior_weight` times `Fit.weight`, none beyond `prior_max_misfit_deg`), and optimise.
         Recorded in `self.prior` with its CPU, which it returns for `_checked` (None: no edge
         added)."""
         c0 = time.thread_time()
@@ -736,16 +737,22 @@ class PoseGraph(Processor):
         stamps = np.array([k.stamp for k in kfs])
         segments = np.array([k.segment for k in kfs])
         good = np.array([not self._self_constraint(k).degenerate for k in kfs])
-        fit = motion_prior.fit(poses, stamps, good, segments, p.prior_span, p.prior_min_steps)
+        edges = [(e.source_node_id, e.target_node_id, np.array(e.transformation),
+                  np.array(e.information)) for e in self.graph.edges]  # fmt: skip
+        fit = motion_prior.fit(
+            poses, stamps, good, segments, p.prior_span, p.prior_min_steps, edges
+        )
         self.prior = {"fit": None if fit is None else fit.summary(), "edges": 0}
         if fit is None:
             return None
-        weight = fit.weight(p.prior_misfit_deg)
+        weight = fit.weight(p.prior_misfit_deg, p.prior_max_misfit_deg)
         self.prior["weight"] = round(weight, 4)
+        if weight == 0:
+            return None
 
         def claim(s: int, t: int, T: np.ndarray) -> np.ndarray | None:
             info = edge_information(kfs[s].cloud, kfs[t].cloud, p.edge_max_dist[-1], T)
-            weak = constraint(info, kfs[t].cloud, p.prior_ratio)
+            weak = constraint(info, kfs[t].cloud, p.prior_claim_ratio)
             if not weak.degenerate:
                 return None
             return p.prior_weight * weight * unconstrained_only(info, weak)

@@ -279,11 +279,26 @@ class PoseGraphParams(Params):
         0.005,
         ge=0,
         lt=1,
-        description="motion prior: a key frame qualifies for the fit, and an edge claims the "
-        "directions, by this fraction of the strongest direction's information [1]",
+        description="motion prior: a key frame qualifies for the fit's start and its misfit "
+        "when its own cloud constrains every direction by this fraction of the strongest [1]",
+    )
+    # The stage's pairs leave roll at 3e-3 to 1.4e-2 of the strongest direction, side views
+    # included, and those side views' roll errors added up to 1.5 deg in the refined graph;
+    # replayed on the 10 deg/s study's model-tracker runs with the fit to the edges (ATE, end
+    # drift): claim 0.02 weight 1000 upper_stage 2.64 mm, 0.65 mm / 0.07 deg, cubesat 3.34 mm;
+    # weight 300 3.69 mm, 4.09 mm / 0.12 deg and 3.23 mm; weight 100 5.80 mm, 7.2 mm; claim
+    # 0.01 weight 300 4.09 mm, end 5.4 mm; claim 0.005 weight 30 (before) 13.5 mm. geo and
+    # debris have no pair below 0.02 and are unchanged. With the fit true to the run (the true
+    # twist) the old claim 0.005 weight 30 still left upper_stage at 14.5 mm.
+    prior_claim_ratio: float = Field(
+        0.02,
+        ge=0,
+        lt=1,
+        description="motion prior: an edge claims the directions its clouds' alignment "
+        "constrains by less than this fraction of the strongest direction's information [1]",
     )
     prior_weight: float = Field(
-        30.0,
+        1000.0,
         gt=0,
         description="motion prior: an edge's information relative to its clouds' in the "
         "directions it claims, for a perfect fit [1]",
@@ -293,4 +308,9 @@ class PoseGraphParams(Params):
         gt=0,
         description="motion prior: the fit's misfit (median rotation of the graph's relative "
         "poses from the model's) at which its weight halves [deg]",
+    )
+    # Misfits on the 10 deg/s spin study 0.05-0.44 deg, on the tumbling geo 2.8 (its graph
+    # went 2.46 -> 18.6 mm with the prior at weight 1000 x 0.11), the sphere's stub span 4.9
+    prior_max_misfit_deg: float = Field(
+        1.0, gt=0, description="motion prior: none when the fit's misfit is larger [deg]"
     )
