@@ -287,7 +287,7 @@ class PoseGraphParams(Params):
     # replayed on the 10 deg/s study's model-tracker runs with the fit to the edges (ATE, end
     # drift): claim 0.02 weight 1000 upper_stage 2.64 mm, 0.65 mm / 0.07 deg, cubesat 3.34 mm;
     # weight 300 3.69 mm, 4.09 mm / 0.12 deg and 3.23 mm; weight 100 5.80 mm, 7.2 mm; claim
-    # 0.01 weight 300 4.09 mm, end 5.4 mm; claim 0.005 weight 30 (before) 13.5 mm. geo and
+    # 0.01 weight 300 4.09 mm, end 5.4 mm; the old claim 0.005 weight 30 13.5 mm. geo and
     # debris have no pair below 0.02 and are unchanged. With the fit true to the run (the true
     # twist) the old claim 0.005 weight 30 still left upper_stage at 14.5 mm.
     prior_claim_ratio: float = Field(
