@@ -64,7 +64,7 @@ def test_never_worse_than_its_odometry_on_the_spinning_stage() -> None:
     no worse than the default tracker's own (the frame-to-model tracker). Measured with the
     default graph (chained tracker poses, global refinement and motion prior at the end):
     odometry ATE 49.8 mm, end 19.6 mm / 0.37 deg; graph 2.0 mm, 1.2 mm / 0.04 deg, 11 loops,
-    with the motion prior fitted to the edges (a3d1f3c; 7.0 mm, 5.8 mm / 0.17 deg before it,
+    with the motion prior fitted to the edges (b7d7183; 7.0 mm, 5.8 mm / 0.17 deg before it,
     DIFODO's strict arithmetic, 20b8f1d; before that 51.1 mm, 16.3 mm / 0.29 deg against 7.2
     mm, 6.0 mm / 0.17 deg, and 17.1 mm, 1.8 mm / 0.06 deg without the motion prior). Before the
     refinement (bf98ddf's parent) the graph failed it: 24.7 mm, 15.5 mm / 0.44 deg, its
