@@ -1,6 +1,6 @@
 """Issue 12: the pose graph never worse than the odometry it was given, on the hardest library
 target - the upper stage (near-symmetric, its roll invisible end-on) spinning at 30 deg/s over
-one revolution (180 frames), and tumbling at 10 deg/s (540 frames: no loop to close), the real
+one revolution (180 frames), and tumbling at 10 and 20 deg/s (no loop to close), the real
 model tracker, the shipped default graph's params (`graphs/default.yaml`: scenario, box
 filter, tracker, pose graph).
 """
@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 
 from rvdslam.nodes.drivers.scenario import Scenario
@@ -80,15 +81,18 @@ def test_never_worse_than_its_odometry_on_the_spinning_stage() -> None:
     assert ate1 <= ate0 and dt1 <= dt0 and dr1 <= dr0
 
 
-def test_never_worse_than_its_odometry_on_the_tumbling_stage() -> None:
-    """The stage tumbling (torque-free, nutating) at 10 deg/s: no view comes back within a
+@pytest.mark.parametrize("rate_dps", [10.0, 20.0])
+def test_never_worse_than_its_odometry_on_the_tumbling_stage(rate_dps: float) -> None:
+    """The stage tumbling (torque-free, nutating) at 10 and 20 deg/s: no view comes back within a
     loop candidate's reach, so the graph is the chain of its key-frame steps. ICP's steps are
     the more accurate one by one, but their roll errors add up where the frame-to-model
     tracker's cancel; ICP's corrections of the tracker's steps say so (`step_errors`), and the
     steps keep the tracker's motion where the clouds are weak. Measured (code of 61b497c): odometry
     ATE 28.0 mm, end 49.9 mm / 1.06 deg; graph 25.8 mm, 38.1 mm / 0.81 deg; the steps as they
-    were (`cancel_ratio` 0) 67.9 mm, 120.8 mm / 3.80 deg."""
-    run = stage_run(ModelTracker(**shipped("tracker")), shipped("graph"), "tumble", 10.0)
+    were (`cancel_ratio` 0) 67.9 mm, 120.8 mm / 3.80 deg. At 20 deg/s: odometry 35.8 mm, 68.9 mm
+    / 1.62 deg; graph 35.0 mm, 55.8 mm / 1.39 deg; 66.8 mm, 153 mm / 4.65 deg with the ratio
+    over 8 steps instead of `cancel_horizon` 12 (it read 1.02 there, 0.75 over 12)."""
+    run = stage_run(ModelTracker(**shipped("tracker")), shipped("graph"), "tumble", rate_dps)
     (ate0, dt0, dr0), (ate1, dt1, dr1) = run["odometry"], run["graph"]
     s = run["summary"]
     print(f"odometry ATE {ate0 * 1e3:.1f} mm, end {dt0 * 1e3:.1f} mm / {dr0:.2f} deg;"

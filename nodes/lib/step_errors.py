@@ -10,12 +10,12 @@ error there plus ICP's own noise. Summed over `horizon` consecutive steps, its m
 drift), and less when they cancel. Only steps whose weakest direction is weak count, and only
 when they are most of the steps (`MIN_WEAK_SHARE`): then the series follows one direction of
 the body (the stage's roll, the sphere's rotation), not whichever is weakest in a passing view.
-Measured on one revolution at 10 deg/s, at 8 steps, weak below 0.02 (per step edge, replays of
-the study's tracker output): the model tracker on the nutating upper stage 0.75 (58 of 70 steps
-weak), on the spinning one 0.65 (all weak), on the sphere 0.49; KISS-ICP on the nutating stage
-3.06, DIFODO and RGB-D odometry on the sphere 3.40 and 0.98. On cubesat half the steps are weak
+Measured on one revolution at 10 deg/s, at 12 steps, weak below 0.02 (per step edge, replays of
+the study's tracker output): the model tracker on the nutating upper stage 0.69 (58 of 70 steps
+weak), on the spinning one 0.76 (all weak), on the sphere 0.21; KISS-ICP on the nutating stage
+4.25, DIFODO and RGB-D odometry on the sphere 3.69 and 0.84. On cubesat half the steps are weak
 (model tracker 34 of 68, KISS-ICP 37 of 73), and there the tracker's motion in them made a
-chain without loops worse (23.6 -> 40.4 mm, 29.8 -> 39.7), though they read 0.46 and 0.21.
+chain without loops worse (23.6 -> 40.4 mm, 29.8 -> 39.7), though they read 0.31 and 0.09.
 """
 
 from __future__ import annotations

@@ -355,7 +355,7 @@ class PoseGraph(Processor):
         ICP's steps were more accurate than the tracker's (0.34 against 0.69 deg on average),
         but chained they made 67.9 mm ATE, end 120.8 mm / 3.80 deg, of the tracker's 28.0 mm,
         49.9 mm / 1.06 deg, their roll errors adding up where the tracker's cancel (variance
-        ratio 0.75); with the tracker's motion below 0.02: 25.8 mm, 38.1 mm / 0.81 deg (the
+        ratio 0.69); with the tracker's motion below 0.02: 25.8 mm, 38.1 mm / 0.81 deg (the
         tracker's poses outright: 28.0 mm)."""
         p = self.params
         ratio = self.step_corrections.variance_ratio(p.cancel_horizon)

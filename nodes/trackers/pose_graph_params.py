@@ -141,15 +141,17 @@ class PoseGraphParams(Params):
         "edge's (the same for every span: the error does not grow with it) [1]",
     )
     cancel_horizon: int = Field(
-        8,
+        12,
         ge=1,
         description="no loop kept: ICP's corrections of the tracker's steps summed over this "
         "many steps tell whether its errors cancel (`nodes/lib/step_errors.py`) [1]",
     )
-    # At 8 steps (`nodes/lib/step_errors.py`): the model tracker on the nutating stage 0.75
-    # (its graph 67.9 -> 25.8 mm, odometry 28.0), KISS-ICP there 3.06 (its steps' 91.1 mm
-    # kept, odometry 1,151); the ratio is noisy at a revolution's 60-70 steps (about 0.35 for
-    # independent errors), so the bound sits below 1, and only where most steps are weak
+    # At 12 steps (`nodes/lib/step_errors.py`): the model tracker on the nutating stage 0.69
+    # (its graph 67.9 -> 25.8 mm, odometry 28.0), at 20 deg/s 0.75 (66.8 -> 35.0, odometry
+    # 35.8; at 8 steps it read 1.02 and was missed), KISS-ICP there 4.25 (its steps' 91.1 mm
+    # kept, odometry 1,151), RGB-D odometry on the sphere 0.84 (484 -> 451, odometry 475;
+    # 0.92 at 16 steps); the ratio is noisy at a revolution's 60-70 steps (about 0.35 either
+    # side of 1 for independent errors at 8), so the bound sits below 1
     cancel_ratio: float = Field(
         0.85,
         ge=0,
