@@ -31,7 +31,7 @@ import zenoh
 from rvdslam.runtime.backlog import Backlog
 from rvdslam.runtime.codec import NONE, Compression, encode_control, layout
 from rvdslam.runtime.messages import Message
-from rvdslam.runtime.screen import EOS, Screen
+from rvdslam.runtime.screen import EOS, Screen, says_end, source_of
 from rvdslam.runtime.shm import SlotReader, SlotWriter
 from rvdslam.runtime.shm import available as shm_available
 
@@ -243,6 +243,10 @@ class InletStats:
 
 
 POKE = b"poke"  # the attachment of an empty sample that wakes a direct inlet's reader
+# lossless samples parked before their producer is named; more wait. Producers start their
+# sources only once every process of the run is up (`runtime.executor`), so this is a bound
+# for a stray flood, not for a run's own start-up
+PARK_LIMIT = 256
 
 
 class Inlet:
@@ -251,7 +255,10 @@ class Inlet:
     lossless: bounded FIFO of `queue` messages; when it is full the Zenoh callback waits,
     which back-pressures the producer. realtime, keep_last: only the newest `queue` are kept;
     every overwritten one is counted in `stats.dropped`. Remote samples pass `screen` first
-    (producer, type, sequence): what fails is counted there, never delivered.
+    (producer, type, sequence): what fails is counted there, never delivered. The callback
+    never waits for the producer to be named (Zenoh's accepting and connecting may share its
+    thread): what comes earlier is parked, in order (realtime: the newest `queue`, the others
+    counted), and taken by a thread of its own once it is named.
 
     `direct` (a lossless input fed from another process, the only input of its node): the
     samples wait in Zenoh's own bounded FIFO, which blocks Zenoh's thread when full as the
@@ -280,6 +287,10 @@ class Inlet:
         self._items: deque[Delivery] = deque()
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
+        self._parked: deque[zenoh.Sample] = deque()  # came before the producer was named
+        self._pushed_out: dict[str | None, int] = {}  # parked realtime samples, by source
+        self._releasing = False  # parked samples are being taken: newer ones park behind them
+        self._park = threading.Condition()
         self._sub: Any = None
         self._session = session
         self.direct = direct and mode == "lossless" and session is not None
@@ -291,6 +302,7 @@ class Inlet:
             # with the callback, which holds one more while it waits for room
             self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(1))
         elif session is not None:  # None: fed by its owner through `deliver` only
+            self.screen.on_named = self._release
             self._sub = session.declare_subscriber(
                 key,
                 zenoh.handlers.Callback(self._on_sample, indirect=False),
@@ -321,9 +333,57 @@ class Inlet:
         return Delivery(msg, meta)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        with self._park:  # behind what is parked, until it is all taken
+            if not self.screen.named or self._releasing or self._parked:
+                self._park_sample(sample)
+                return
+        self._take(sample)
+
+    def _take(self, sample: zenoh.Sample) -> None:
         item = self._accept(sample)
         if item is not None:
             self.deliver(item.msg, item.meta)
+
+    def _park_sample(self, sample: zenoh.Sample) -> None:
+        """Keep a sample until the producer is named (call with `_park` held)."""
+        if self.mode != "lossless" and len(self._parked) >= self.capacity:
+            # the oldest message goes, never an end of stream (it may overtake the last
+            # messages: it goes at a higher priority); counted once we know whose it was
+            old = next((s for s in self._parked if not says_end(s)), None)
+            if old is not None:
+                self._parked.remove(old)
+                source = source_of(old)
+                self._pushed_out[source] = self._pushed_out.get(source, 0) + 1
+        while len(self._parked) >= PARK_LIMIT and not self._closed:
+            self._park.wait(0.1)
+        if not self._closed:
+            self._parked.append(sample)
+
+    def _release(self) -> None:
+        """The producer is named: take what was parked, in a thread of its own (a lossless
+        `deliver` waits for room, and the executor names producers before nodes start)."""
+        with self._park:
+            if self._releasing or not (self._parked or self._pushed_out):
+                return
+            self._releasing = True
+        threading.Thread(target=self._take_parked, name="parked", daemon=True).start()
+
+    def _take_parked(self) -> None:
+        while True:
+            with self._park:
+                pushed_out, self._pushed_out = self._pushed_out, {}
+                sample = self._parked.popleft() if self._parked else None
+                self._releasing = sample is not None
+                self._park.notify_all()
+            for source, n in pushed_out.items():
+                if self.screen.passes_source(source):
+                    with self._wake:
+                        self.stats.dropped += n
+                else:
+                    self.screen.reject_foreign(source, n)
+            if sample is None:
+                return
+            self._take(sample)
 
     def deliver(self, msg: Message, meta: dict[str, Any]) -> None:
         """Queue one message; in lossless mode wait while the queue is full."""
@@ -433,6 +493,9 @@ class Inlet:
             self._closed = True
             self._items.clear()
             self._wake.notify_all()
+        with self._park:
+            self._parked.clear()
+            self._park.notify_all()
         if self._sub is not None:
             with self._recv_lock:
                 waiting = self._in_recv

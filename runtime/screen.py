@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rvdslam.runtime.codec import build, message_class, parse
+from rvdslam.runtime.codec import CodecError, build, message_class, parse
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.shm import copy_body
 
@@ -41,8 +41,22 @@ def source_of(sample: zenoh.Sample) -> str | None:
     return str(info.source_id.zid)
 
 
+def says_end(sample: zenoh.Sample) -> bool:
+    """Whether a sample says it is an end of stream (not screened: whoever sent it)."""
+    try:
+        return parse(sample.payload.to_bytes())[0].get("control") == EOS
+    except CodecError:
+        return False
+
+
 class Screen:
-    """The checks of one input link; thread-safe (Zenoh may call from several threads)."""
+    """The checks of one input link; thread-safe (Zenoh may call from several threads).
+
+    `check` waits for the producer to be named (`expect`), so it is called from the node's
+    thread (a direct inlet) or once `named` is set: a callback in Zenoh's thread must not wait
+    (Zenoh's accepting and connecting may run on it), so an inlet parks what comes earlier and
+    takes it when `on_named` is called.
+    """
 
     def __init__(self, key: str, accepts: type[Message] | None = None) -> None:
         self.key, self.accepts = key, accepts
@@ -54,11 +68,23 @@ class Screen:
         self._logged: set[str] = set()
         # where an input with shared memory finds a descriptor's arrays (`runtime.shm`)
         self.body_of: Callable[[Any], np.ndarray] | None = None
+        self.on_named: Callable[[], None] | None = None  # called once the producer is named
 
     def expect(self, producer: str | None) -> None:
         """Name the link's producer: a Zenoh id, ANY, or None (it is in this process)."""
         self.producer = producer
         self._known.set()
+        if self.on_named is not None:
+            self.on_named()
+
+    @property
+    def named(self) -> bool:
+        """Whether `expect` was called: `check` then never waits."""
+        return self._known.is_set()
+
+    def passes_source(self, source: str | None) -> bool:
+        """Whether a sample from session `source` comes from the link's producer (once named)."""
+        return self.producer == ANY or (self.producer is not None and source == self.producer)
 
     def check(self, sample: zenoh.Sample) -> tuple[Message | None, dict[str, Any]] | None:
         """(message, header) of a sample to take (message None: end of stream), or None.
@@ -79,8 +105,8 @@ class Screen:
             return None
         self._known.wait(PRODUCER_WAIT_S)
         source = source_of(sample)
-        if self.producer != ANY and (self.producer is None or source != self.producer):
-            self._reject("foreign", f"from session {source or '(unnamed)'}")
+        if not self.passes_source(source):
+            self.reject_foreign(source)
             return None
         if cls is None:
             return None, header
@@ -114,9 +140,13 @@ class Screen:
             return self.body_of(header["shm"])
         return copy_body(header["shm"])
 
-    def _reject(self, kind: str, detail: str) -> None:
+    def reject_foreign(self, source: str | None, count: int = 1) -> None:
+        """Count `count` samples of session `source` as foreign."""
+        self._reject("foreign", f"from session {source or '(unnamed)'}", count)
+
+    def _reject(self, kind: str, detail: str, count: int = 1) -> None:
         with self._lock:
-            self.rejected[kind] = self.rejected.get(kind, 0) + 1
+            self.rejected[kind] = self.rejected.get(kind, 0) + count
             first = kind not in self._logged
             self._logged.add(kind)
         if first:

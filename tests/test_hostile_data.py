@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import zenoh
 
 from rvdslam.nodes.lib.messages import Pose, RGBDFrame
@@ -140,3 +141,68 @@ def _run_id(session: zenoh.Session) -> str:
 
     _wait(ask, "the ground's run to answer")
     return found[0]
+
+
+def _parked_link(mode: str, queue: int) -> tuple[list[zenoh.Session], Inlet, InletGroup, Outlet]:
+    """A consumer whose producer is not named yet, and that producer, over a real link."""
+    ep, ep2 = free_tcp_endpoint(), free_tcp_endpoint()
+    consumer, producer = open_session([ep], []), open_session([ep2], [ep])
+    forger = open_session([], [ep, ep2])
+    key = keys.data(f"parked-{mode}", "tracker", "poses")
+    group = InletGroup(wake=threading.Condition())
+    inlet = group.inlets["poses"] = Inlet(consumer, key, mode, queue, group.wake, accepts=Pose)
+    LOCAL.remove(inlet)  # the consumer stands for another process: Zenoh delivers only
+    out = Outlet(producer, key)
+    _wait(out.matched, "the producer to see its consumer")
+    return [consumer, producer, forger], inlet, group, out
+
+
+@pytest.mark.parametrize("mode", ["lossless", "realtime"])
+def test_samples_before_the_producer_is_named_are_parked_not_refused(mode: str) -> None:
+    """Zenoh's thread never waits for the executor to name a producer (Zenoh's accepting and
+    connecting may share it): what comes earlier waits in order and is screened once the
+    producer is named; a realtime input keeps the newest and counts the others as dropped, a
+    forger's are counted as foreign."""
+    sessions, inlet, group, out = _parked_link(mode, queue=2)
+    try:
+        forged = sessions[2].declare_publisher(inlet.key)
+        _wait(lambda: forged.matching_status.matching, "the forger to reach the consumer")
+        forged.put(encode(Pose(seq=50, stamp=50.0), {"lseq": 0}))
+        _wait(lambda: len(inlet._parked) == 1, "the forgery parked, the oldest")
+        # a realtime link's end of stream goes at a higher priority than its messages: it may
+        # overtake the last ones, and must not be pushed out of the park by them
+        overtaken = 2 if mode == "realtime" else 0
+        for i in range(6 - overtaken):
+            out.send(Pose(seq=i, stamp=float(i)), None)
+        out.sent += overtaken
+        out.send_eos()
+        out.sent -= overtaken
+        for i in range(6 - overtaken, 6):
+            out.send(Pose(seq=i, stamp=float(i)), None)
+        # realtime: the newest two parked, the six before them pushed out
+        parked = (2, 6) if mode == "realtime" else (8, 0)
+        _wait(lambda: (len(inlet._parked), sum(inlet._pushed_out.values())) == parked, "parking")
+        assert inlet.stats.received == 0 and inlet.screen.total == 0 and not inlet.eos
+        inlet.screen.expect(str(sessions[1].zid()))
+        seqs = []
+        for _ in range(30):  # ends with the end of stream, well before the 30th
+            taken = group.next(timeout=1.0)
+            if taken is not None:
+                seqs.append(taken[1].msg.seq)
+            if group.all_drained:
+                break
+        assert group.all_drained, f"no end of stream after {seqs}"
+        assert inlet.screen.rejected == {"foreign": 1}
+        if mode == "lossless":
+            assert seqs == [0, 1, 2, 3, 4, 5] and inlet.stats.dropped == 0
+        else:  # parked: the end of stream and the newest pose
+            assert seqs == [5] and inlet.stats.dropped == 5
+        s = inlet.stats
+        assert s.received + s.dropped == s.emitted == 6
+        out.send(Pose(seq=6, stamp=6.0), None)  # named: no longer parked (its sequence is new)
+        _wait(lambda: inlet.depth == 1 or inlet.stats.dropped == 6, "a sample after naming")
+        assert not inlet._parked
+    finally:
+        inlet.close()
+        for s in sessions:
+            s.close()
