@@ -10,16 +10,23 @@ memory left out (`bytes`: the whole payload through Zenoh), and raw Zenoh: a byt
 same frame, its callback copying the payload out (zenoh-python has no buffer view), no codec,
 no screen and no hand-off to a node's thread. CPU time of both processes while streaming is
 reported per frame (dora-rs: its source, sink and daemon), and for rvdslam and raw Zenoh the
-voluntary context switches of both processes per frame (each a thread woken: on a quiet
-machine the wake-ups of idle cores, not the work, are most of a hop).
+voluntary context switches of both processes per frame, and rvdslam's per thread (each a
+thread woken: on a quiet machine the wake-ups of idle cores, not the work, are most of a hop).
 
-    python -m bench.transport [--messages N] [--no-peer]
+Producer and consumer are fresh processes for every run, as dora-rs's source and sink are. The
+30 Hz runs go in `--rounds` rounds, each in another order of the paths; every round's p50, p99
+and CPU are printed, then the median of the rounds, the rounds in which rvdslam is ahead of
+dora-rs, and p50/p99 of all rounds' frames pooled.
+
+    python -m bench.transport [--messages N] [--rounds R] [--no-peer]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -30,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import psutil
 import zenoh
 
 from bench.figures import REPO, figure
@@ -39,7 +45,6 @@ from rvdslam.runtime import keys
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.screen import ANY
 
-MB = 2**20
 H, W = 424, 512  # one Kinect v2 RGB-D frame: depth uint16 + colour RGB = 1,085,440 bytes
 PUBLISHER = r"""
 import json, resource, sys, time, numpy as np, zenoh
@@ -58,7 +63,9 @@ while not pub.matching_status.matching if payload == "raw" else not out.matched(
 time.sleep(0.2)
 frame = RGBDFrame(depth=np.ones((424, 512), np.uint16), color=np.ones((424, 512, 3), np.uint8))
 raw = bytes(frame.depth.nbytes + frame.color.nbytes)
+from bench.transport import switches_by_thread, thread_counts
 cpu, switches = time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw
+threads = thread_counts()
 for i in range(n):
     if payload == "raw":
         pub.put(raw, attachment=json.dumps([i, time.time()]).encode())
@@ -72,14 +79,17 @@ for i in range(n):
         time.sleep(period)
 cpu = time.process_time() - cpu
 switches = resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw - switches
+threads = switches_by_thread(threads)
 if payload == "raw":
     pub.put(b"", attachment=b"[-1, 0]")
 else:
     out.send_eos()
 time.sleep(0.5)
-if payload != "raw" and out.slots is not None:
-    print(json.dumps(out.slots.stats), flush=True)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, cpu, switches, flush=True)
+print(json.dumps({
+    "slots": out.slots.stats if payload != "raw" and out.slots is not None else {},
+    "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    "cpu_s": cpu, "switches": switches, "threads": threads,
+}), flush=True)
 s.close()
 """
 
@@ -161,9 +171,47 @@ def hop(
     return {"lat": lat, "seqs": seqs, "span": span}
 
 
+CONSUMER = "import sys; from bench.transport import consume; consume(sys.argv[1:])"
+
+
 def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> dict:
-    """The publisher in a process of its own; CPU time of both while streaming."""
+    """Producer and consumer each in a fresh process of their own, as dora-rs's source and
+    sink are (the bench's own threads and the runs before stay out of the hop); CPU time of
+    both while streaming."""
     ep = free_tcp_endpoint()
+    budget = n * max(period, delay) + 60
+    con = subprocess.Popen(
+        [sys.executable, "-c", CONSUMER, ep, key, str(delay), payload],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert con.stdout is not None and con.stdout.readline().strip() == "ready"
+    args = [ep, key, str(n), str(period), payload]
+    pub = subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, *args], cwd=REPO, stdout=subprocess.PIPE, text=True
+    )
+    theirs = json.loads(pub.communicate(timeout=budget)[0].splitlines()[-1])
+    mine = json.loads(con.communicate(timeout=budget)[0].splitlines()[-1])
+    threads = {f"consumer {k}": v for k, v in mine["threads"].items()}
+    threads.update({f"producer {k}": v for k, v in theirs["threads"].items()})
+    return {
+        "lat": mine["lat"],
+        "seqs": mine["seqs"],
+        "span": mine["span"],
+        "cpu_s": mine["cpu_s"] + theirs["cpu_s"],  # both processes while streaming
+        "switches": mine["switches"] + theirs["switches"],  # threads that slept: wake-ups
+        "threads": threads,  # the same per thread (Zenoh names its own: rx-0, tx-0, ...)
+        "rss_mb": mine["rss_mb"],
+        "producer_rss_mb": theirs["rss_mb"],
+        "slots": theirs["slots"],  # what went in shared memory
+    }
+
+
+def consume(argv: list[str]) -> None:
+    """The consumer process of `_hop_remote` (argv: endpoint, key, delay, payload): says
+    "ready" once subscribed, then prints its figures as one JSON line."""
+    ep, key, delay, payload = argv[0], argv[1], float(argv[2]), argv[3]
     session = open_session([ep], [], slots=payload != "bytes")
     group = InletGroup()
     if payload == "raw":
@@ -173,46 +221,48 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
         inlet = Inlet(session, key, "lossless", 4, group.wake, direct=direct)
         inlet.screen.expect(ANY)  # the publisher is a bare script, not a run's process
         group.inlets["frames"] = inlet
-    args = [ep, key, str(n), str(period), payload]
-    pub = subprocess.Popen(
-        [sys.executable, "-c", PUBLISHER, *args], cwd=REPO, stdout=subprocess.PIPE, text=True
-    )
-    peak: dict[str, float] = {}
-    stop = threading.Event()
-    watcher = threading.Thread(target=_watch_rss, args=(stop, peak))
-    watcher.start()
     cpu, switches = time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw
+    threads = thread_counts()
+    print("ready", flush=True)
     if payload == "raw":
-        done.wait(n * period + 60)
+        done.wait()
         sub.undeclare()
         span = float("nan")
     else:
         lat, seqs, span = receive_all(group, delay)
         inlet.close()
-    cpu = time.process_time() - cpu
-    switches = resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw - switches
-    stop.set()
-    watcher.join()
-    lines = pub.communicate()[0].splitlines()
-    producer_mb, producer_cpu, producer_switches = (float(v) for v in lines[-1].split())
-    session.close()
-    return {
+    out = {
         "lat": lat,
         "seqs": seqs,
         "span": span,
-        "cpu_s": cpu + producer_cpu,  # both processes while streaming
-        "switches": switches + producer_switches,  # threads that went to sleep: wake-ups
-        "rss_mb": peak.get("rss", float("nan")),
-        "producer_rss_mb": producer_mb,
-        "slots": json.loads(lines[-2]) if len(lines) > 1 else {},  # what went in shared memory
+        "cpu_s": time.process_time() - cpu,
+        "switches": resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw - switches,
+        "threads": switches_by_thread(threads),
+        "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # peak
     }
+    print(json.dumps(out), flush=True)
+    session.close()
 
 
-def _watch_rss(stop: threading.Event, peak: dict[str, float]) -> None:
-    me = psutil.Process()
-    while not stop.is_set():
-        peak["rss"] = max(peak.get("rss", 0.0), me.memory_info().rss / MB)
-        time.sleep(0.05)
+def thread_counts() -> dict[str, int]:
+    """Voluntary context switches of each thread of this process, by "name:tid"."""
+    counts = {}
+    for tid in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):  # a thread that just ended
+            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+            for line in Path(f"/proc/self/task/{tid}/status").read_text().splitlines():
+                if line.startswith("voluntary_ctxt_switches:"):
+                    counts[f"{name}:{tid}"] = int(line.split()[1])
+    return counts
+
+
+def switches_by_thread(before: dict[str, int]) -> dict[str, int]:
+    """Voluntary context switches since `before` (`thread_counts`), summed by thread name."""
+    by_name: dict[str, int] = {}
+    for key, count in thread_counts().items():
+        name = key.rsplit(":", 1)[0]
+        by_name[name] = by_name.get(name, 0) + count - before.get(key, 0)
+    return by_name
 
 
 def _lost_and_disorder(seqs: list[int], n: int) -> tuple[int, int]:
@@ -221,11 +271,22 @@ def _lost_and_disorder(seqs: list[int], n: int) -> tuple[int, int]:
     return n - len(set(seqs)), back
 
 
-def compare(n: int, warmup: int = 10) -> None:
+PATHS = ("rvdslam", "callback", "copy", "bytes", "raw", "dora")
+LABELS = {
+    "rvdslam": "rvdslam",
+    "callback": "  rvdslam, callback + hand-off",
+    "copy": "  rvdslam, send copies into a slot",
+    "bytes": "  rvdslam without shm slots (bytes)",
+    "raw": "  raw Zenoh, same frames and rate",
+    "dora": "  dora-rs 1.1 same frames",
+}
+
+
+def compare(n: int, rounds: int, warmup: int = 10) -> None:
     """rvdslam and dora-rs on the same frames, in one run: latency, throughput, losses, memory."""
     from bench import dora_peer
 
-    slow = 500  # first: this process's peak RSS grew with the runs before it (109 MB alone)
+    slow = 500
     ours = hop(True, slow, period=0.0, delay=0.02)
     peer = dora_peer.run(slow, period=0.0, delay=0.02, queue=slow)  # its lossless setting
     lost = [_lost_and_disorder(r["seqs"], slow)[0] for r in (ours, peer)]
@@ -235,30 +296,7 @@ def compare(n: int, warmup: int = 10) -> None:
     figure("slow consumer: producer peak RSS", ours["producer_rss_mb"], "MB")
     figure("  dora-rs sink peak RSS", peer["rss_mb"], "MB")
     figure("  dora-rs daemon (dora run) peak RSS", peer["daemon_rss_mb"], "MB")
-    ours, handed, copied, old, floor, peer = _paced(n, warmup)
-    for q, goal in ((50, "<= 1.0 ms"), (99, "<= 3 ms")):
-        a, b = np.percentile(ours["lat"], q), np.percentile(peer["lat"], q)
-        figure(f"hop 1,085,440 B at 30 Hz, 2 processes, p{q}", a, "ms", b / a, "dora-rs", goal)
-        figure(f"  rvdslam, callback + hand-off, p{q}", np.percentile(handed["lat"], q), "ms")
-        figure(f"  rvdslam, send copies into a slot, p{q}", np.percentile(copied["lat"], q), "ms")
-        figure(f"  rvdslam without shm slots (bytes), p{q}", np.percentile(old["lat"], q), "ms")
-        figure(f"  raw Zenoh, same frames and rate, p{q}", np.percentile(floor["lat"], q), "ms")
-        figure(f"  dora-rs 1.1 same frames, p{q}", b, "ms")
-    figure(
-        "  rvdslam: 30 Hz frames that went in shm slots", ours["in_slots"], f"of {ours['frames']}"
-    )
-    for name, res in (
-        ("dora-rs (source, sink, daemon)", peer),  # rvdslam's: producer and consumer
-        ("rvdslam", ours),
-        ("rvdslam callback", handed),
-        ("rvdslam copy", copied),
-        ("rvdslam bytes", old),
-        ("raw Zenoh", floor),
-    ):
-        figure(f"  CPU per 30 Hz frame, {name}", res["cpu_ms"], "ms")
-    for name, res in (("rvdslam", ours), ("rvdslam callback", handed), ("raw Zenoh", floor)):
-        # threads that went to sleep and were woken: on an idle machine each costs a wake-up
-        figure(f"  voluntary context switches per 30 Hz frame, {name}", res["wakeups"], "")
+    _report_paced(_paced(n, warmup, rounds))
     ours, peer = hop(True, 4 * n, period=0.0), dora_peer.run(4 * n, period=0.0)
     gb = [4 * n * (dora_peer.FRAME_BYTES) / r["span"] / 1e9 for r in (ours, peer)]
     figure("throughput, 2 processes", gb[0], "GB/s", gb[0] / gb[1], "dora-rs")
@@ -269,29 +307,69 @@ def compare(n: int, warmup: int = 10) -> None:
         figure(f"  {name}: arrivals out of order", back, "")
 
 
-def _paced(n: int, warmup: int, rounds: int = 2) -> list[dict]:
-    """30 Hz hops of rvdslam (loaned slots read from Zenoh's FIFO or handed over by its
-    callback, copied slots, bytes), raw Zenoh and dora-rs,
-    interleaved over `rounds` so that a
-    change of load hits them all; latencies in ms after each run's warm-up, pooled."""
+def _paced(n: int, warmup: int, rounds: int) -> dict[str, list[dict]]:
+    """30 Hz hops of every path, `rounds` times; each round in another order (it starts one
+    path later), so that neither a change of load nor the path before favours one. Per path
+    and round: latencies in ms after the warm-up, CPU and wake-ups per frame."""
     from bench import dora_peer
 
-    runs = ("rvdslam", "callback", "copy", "bytes", "raw", "dora")
-    pooled: dict[str, dict] = {
-        r: {"lat": [], "cpu": 0.0, "frames": 0, "in_slots": 0, "switches": 0.0} for r in runs
-    }
-    for _ in range(rounds):
-        for r in runs:
+    runs: dict[str, list[dict]] = {r: [] for r in PATHS}
+    for k in range(rounds):
+        for r in PATHS[k % len(PATHS) :] + PATHS[: k % len(PATHS)]:
             res = dora_peer.run(n, 1 / 30) if r == "dora" else hop(True, n, 1 / 30, payload=r)
-            pooled[r]["lat"] += [x * 1000 for x in res["lat"][warmup:]]
-            pooled[r]["cpu"] += res.get("cpu_s", float("nan"))
-            pooled[r]["switches"] += res.get("switches", float("nan"))
-            pooled[r]["frames"] += n
-            pooled[r]["in_slots"] += res.get("slots", {}).get("in_slots", 0)
-    for r in runs:
-        pooled[r]["cpu_ms"] = pooled[r]["cpu"] / pooled[r]["frames"] * 1000
-        pooled[r]["wakeups"] = pooled[r]["switches"] / pooled[r]["frames"]
-    return [pooled[r] for r in runs]
+            runs[r].append(
+                {
+                    "lat": [x * 1000 for x in res["lat"][warmup:]],
+                    "cpu_ms": res["cpu_s"] / n * 1000,
+                    "wakeups": res.get("switches", float("nan")) / n,
+                    "threads": {t: c / n for t, c in res.get("threads", {}).items()},
+                    "in_slots": res.get("slots", {}).get("in_slots", 0),
+                    "frames": n,
+                }
+            )
+    return runs
+
+
+def _report_paced(runs: dict[str, list[dict]]) -> None:
+    """Each round's p50, p99 and CPU per frame of every path, then over all rounds: the
+    median of the rounds' figures, and the rounds in which rvdslam is ahead of dora-rs."""
+    rounds = len(runs["rvdslam"])
+    stats = {
+        "p50": lambda r: float(np.percentile(r["lat"], 50)),
+        "p99": lambda r: float(np.percentile(r["lat"], 99)),
+        "cpu": lambda r: r["cpu_ms"],
+    }
+    per = {s: {p: [f(r) for r in runs[p]] for p in PATHS} for s, f in stats.items()}
+    for s in stats:
+        for k in range(rounds):
+            row = " ".join(f"{p} {per[s][p][k]:.3f}" for p in PATHS)
+            print(f"# round {k + 1} {s} (ms): {row}", flush=True)
+    goals = {"p50": "<= 1.0 ms", "p99": "<= 3 ms", "cpu": None}
+    names = {"p50": "hop 1,085,440 B at 30 Hz, 2 processes, p50", "cpu": "CPU per 30 Hz frame"}
+    names["p99"] = names["p50"].replace("p50", "p99")
+    for s in stats:
+        a, b = (float(np.median(per[s][p])) for p in ("rvdslam", "dora"))
+        ahead = sum(x < y for x, y in zip(per[s]["rvdslam"], per[s]["dora"], strict=True))
+        figure(f"{names[s]}, median of rounds", a, "ms", b / a, "dora-rs", goals[s])
+        figure(f"  {s}: rounds rvdslam ahead of dora-rs", ahead, f"of {rounds}")
+        for p in PATHS[1:]:
+            figure(f"{LABELS[p]}, {s}, median of rounds", float(np.median(per[s][p])), "ms")
+        pooled = {p: [x for r in runs[p] for x in r["lat"]] for p in ("rvdslam", "dora")}
+        if s != "cpu":  # every frame of every round
+            q = int(s[1:])
+            a, b = (float(np.percentile(pooled[p], q)) for p in ("rvdslam", "dora"))
+            figure(f"  {s}, all rounds' frames pooled", a, "ms", b / a, "dora-rs")
+    in_slots = sum(r["in_slots"] for r in runs["rvdslam"])
+    frames = sum(r["frames"] for r in runs["rvdslam"])
+    figure("  rvdslam: 30 Hz frames that went in shm slots", in_slots, f"of {frames}")
+    for p in ("rvdslam", "callback", "raw"):
+        # threads that went to sleep and were woken: on an idle machine each costs a wake-up
+        wakeups = float(np.mean([r["wakeups"] for r in runs[p]]))
+        figure(f"  voluntary context switches per 30 Hz frame, {p}", wakeups, "")
+    for t in sorted(runs["rvdslam"][0]["threads"]):
+        per_frame = float(np.mean([r["threads"].get(t, 0.0) for r in runs["rvdslam"]]))
+        if per_frame >= 0.05:
+            figure(f"    rvdslam {t}", per_frame, "a frame")
 
 
 def overhead(frames: int) -> None:
@@ -365,6 +443,7 @@ def main() -> None:
     ap.add_argument("--messages", type=int, default=300, help="frames per measurement")
     ap.add_argument("--no-peer", action="store_true", help="skip dora-rs (installs on first use)")
     ap.add_argument("--frames", type=int, default=600, help="frames for the overhead measurement")
+    ap.add_argument("--rounds", type=int, default=5, help="interleaved 30 Hz rounds of each path")
     args = ap.parse_args()
     res = hop(False, args.messages // 2, period=1 / 30)
     ms = np.array(res["lat"]) * 1000
@@ -376,7 +455,7 @@ def main() -> None:
         figure("hop 1,085,440 B at 30 Hz, 2 processes, p50", float(np.percentile(ms, 50)), "ms")
         figure("hop 1,085,440 B at 30 Hz, 2 processes, p99", float(np.percentile(ms, 99)), "ms")
     else:
-        compare(args.messages // 2)
+        compare(args.messages // 2, args.rounds)
     overhead(args.frames)
 
 
