@@ -54,7 +54,7 @@ class Screen:
 
     `check` waits for the producer to be named (`expect`), so it is called from the node's
     thread (a direct inlet) or once `named` is set: a callback in Zenoh's thread must not wait
-    (Zenoh's accepting and connecting may run on it), so an inlet parks what comes earlier and
+    (it reads the rest of the link, and may accept and connect), so an inlet parks what comes earlier and
     takes it when `on_named` is called.
     """
 

@@ -159,8 +159,8 @@ def _parked_link(mode: str, queue: int) -> tuple[list[zenoh.Session], Inlet, Inl
 
 @pytest.mark.parametrize("mode", ["lossless", "realtime"])
 def test_samples_before_the_producer_is_named_are_parked_not_refused(mode: str) -> None:
-    """Zenoh's thread never waits for the executor to name a producer (Zenoh's accepting and
-    connecting may share it): what comes earlier waits in order and is screened once the
+    """Zenoh's thread never waits for the executor to name a producer (it reads the rest of the
+    link): what comes earlier waits in order and is screened once the
     producer is named; a realtime input keeps the newest and counts the others as dropped, a
     forger's are counted as foreign."""
     sessions, inlet, group, out = _parked_link(mode, queue=2)
