@@ -187,3 +187,17 @@ def test_the_fit_to_the_edges_ignores_the_poses_weak_roll() -> None:
     assert err_start > 0.05  # the roll drift biases the median of the steps
     assert err_fit < 0.01 * err_start
     assert np.allclose(motion_prior.fit_edges(start, stamps, []), start)  # no edge: the start
+
+
+def test_the_fit_to_the_edges_takes_edges_without_information_in_some_directions() -> None:
+    """An edge may constrain only some directions (an anchored edge's weak ones): it still
+    counts there, where a Cholesky root of its information would refuse the whole fit."""
+    truth = constant_spin()
+    eta = se3.log(se3.inv(truth[0]) @ truth[1]) / DT
+    stamps = DT * np.arange(3)
+    step = se3.inv(truth[0]) @ truth[1]  # T_target_source of the step 0 -> 1
+    roll_only = np.zeros((6, 6))
+    roll_only[2, 2] = 5.0  # Open3D order: rz only
+    edges = [(1, 0, step, np.diag(STRONG)), (2, 1, step, roll_only)]
+    fitted_twist = motion_prior.fit_edges(eta + 1e-3, stamps, edges)
+    assert np.allclose(fitted_twist, eta, atol=1e-6)

@@ -122,7 +122,12 @@ def fit_edges(start: np.ndarray, stamps: np.ndarray, edges: list[Edge]) -> np.nd
 
     rows = []
     for s, t, T, info in edges:
-        root = np.linalg.cholesky(np.asarray(info)[np.ix_(O3D_ORDER, O3D_ORDER)]).T
+        # an edge may carry no information in some directions (an anchored edge's: only the
+        # weak ones), where Cholesky refuses: a ridge of 1e-12 of its largest value
+        A = np.asarray(info)[np.ix_(O3D_ORDER, O3D_ORDER)]
+        if not A.any():
+            continue
+        root = np.linalg.cholesky(A + 1e-12 * np.abs(A).max() * np.eye(6)).T
         rows.append((se3.inv(np.asarray(T)), float(stamps[s] - stamps[t]), root))
     if not rows:
         return start
