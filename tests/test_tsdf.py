@@ -196,6 +196,35 @@ def test_memory_grows_with_the_surface_not_with_frames(box_scene) -> None:
     assert vol.active_blocks == 0 and vol.frames_integrated == 0
 
 
+def voxels(vol: TsdfVolume) -> dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]]:
+    """Each allocated block's TSDF and weight, by block coordinate."""
+    hashmap = vol.grid.hashmap()
+    active = hashmap.active_buf_indices().to(o3c.int64)
+    keys = hashmap.key_tensor()[active].numpy()
+    tsdf, weight = (vol.grid.attribute(a)[active].numpy() for a in ("tsdf", "weight"))
+    return {tuple(k): (t, w) for k, t, w in zip(keys, tsdf, weight, strict=True)}
+
+
+def test_the_map_grows_only_when_its_new_blocks_do_not_fit(box_scene) -> None:
+    """Views fused again allocate nothing, so they must not grow a map that has room for
+    their blocks (Open3D grows when size plus the keys passed exceeds the capacity); and a
+    map that did not grow holds what a roomy one holds, voxel for voxel."""
+    _, poses, depths = box_scene
+    views = (0, 1, 0, 1, 0)
+    roomy = TsdfVolume(voxel_size=0.005, block_count=20_000, color=False)
+    for i in views:
+        roomy.integrate(depths[i], None, INTR, poses[i], 1000.0)
+    tight = TsdfVolume(voxel_size=0.005, block_count=roomy.active_blocks + 8, color=False)
+    capacity = tight.capacity_blocks
+    for i in views:
+        blocks = tight.integrate(depths[i], None, INTR, poses[i], 1000.0)
+        assert tight.active_blocks + blocks > capacity or i == 0  # what grew it before
+    assert tight.capacity_blocks == capacity
+    a, b = voxels(tight), voxels(roomy)
+    assert a.keys() == b.keys()
+    assert all(np.array_equal(a[k][0], b[k][0]) and np.array_equal(a[k][1], b[k][1]) for k in a)
+
+
 @pytest.mark.skipif(MALLOC_TRIM is None, reason="the C library has no malloc_trim")
 def test_release_frees_the_voxels_and_keeps_the_figures(box_scene) -> None:
     """What a finished node does in `close`: the room for 10,000 blocks of 8^3 voxels with

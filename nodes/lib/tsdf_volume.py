@@ -264,8 +264,16 @@ class TsdfVolume:
         if blocks.shape[0] == 0:
             return
         hashmap = self.grid.hashmap()
-        hashmap.activate(blocks)
-        buf, _ = hashmap.find(blocks)  # after activate: the buffers may have been reallocated
+        # Only the blocks not yet allocated are activated: Open3D grows (rehashes) the map
+        # when its size plus the keys passed exceeds the capacity, new or not, so passing
+        # them all grew it long before it was full. On redkitchen-50 (20,000 blocks, 7,616
+        # passed at 12,393 allocated, 15,905 at the end) that growth took 0.81 s of CPU in
+        # one frame, 16 ms a frame over the 50; the same keys allocate the same buffers.
+        buf, found = hashmap.find(blocks)
+        new = blocks[found.logical_not()]
+        if new.shape[0]:
+            hashmap.activate(new)
+            buf, _ = hashmap.find(blocks)  # after activate: the buffers may have been reallocated
         r = self.block_resolution
         tsdf = self.grid.attribute("tsdf").numpy().reshape(-1, r, r, r)
         weight = self.grid.attribute("weight").numpy().reshape(-1, r, r, r)
