@@ -17,11 +17,11 @@ Open3D's: on 50 frames one run's ATE moves by 0.1-0.4 mm with any setting, so on
 decides little (redkitchen-50: 1 % behind from frame 0, 11 % over starts 0, 3, 6, 10, 15).
 
 Ratios are against Open3D's SLAM: `ATE x r` is Open3D's ATE / ours (> 1: ours more accurate),
-`Hz x r` ours / Open3D's (> 1: ours faster). Rates: `rate` frames per CPU second of the
-process (what another load on the machine cannot lower much), `rate_wall` per second. Sources: the shipped 60-frame arc
-(`recordings/scenario-arc`, box-filtered with v_max 380), redkitchen-50 (640x480, a whole
-room), or `--source scenario`: the thesis's scenario rendered in memory (2 deg/s, `--degrees`
-of spin, every `--stride`-th frame).
+`Hz x r` ours / Open3D's (> 1: ours faster). Rates: `rate` frames per CPU second of the process
+(what another load on the machine cannot lower much), `rate_wall` per second. Sources: the shipped
+60-frame arc (`recordings/scenario-arc`, box-filtered with v_max 380), redkitchen-50 (640x480, a
+whole room), or `--source scenario`: the thesis's scenario rendered in memory (2 deg/s,
+`--degrees` of spin, every `--stride`-th frame).
 
     .venv/bin/python bench/model_tracker.py [--source arc kitchen] [--voxel 0.005]
     .venv/bin/python bench/model_tracker.py --source scenario --degrees 90 --stride 3

@@ -255,10 +255,11 @@ class Inlet:
     lossless: bounded FIFO of `queue` messages; when it is full the Zenoh callback waits,
     which back-pressures the producer. realtime, keep_last: only the newest `queue` are kept;
     every overwritten one is counted in `stats.dropped`. Remote samples pass `screen` first
-    (producer, type, sequence): what fails is counted there, never delivered. The callback
-    never waits for the producer to be named (Zenoh's thread reads the rest of the link, and
-    with its runtimes handed over, accepts and connects too): what comes earlier is parked, in order (realtime: the newest `queue`, the others
-    counted), and taken by a thread of its own once it is named.
+    (producer, type, sequence): what fails is counted there, never delivered. The callback never
+    waits for the producer to be named (Zenoh's thread reads the rest of the link, and with its
+    runtimes handed over, accepts and connects too): what comes earlier is parked, in order
+    (realtime: the newest `queue`, the others counted), and taken by a thread of its own once it is
+    named.
 
     `direct` (a lossless input fed from another process, the only input of its node): the
     samples wait in Zenoh's own bounded FIFO, which blocks Zenoh's thread when full as the

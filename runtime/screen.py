@@ -52,10 +52,10 @@ def says_end(sample: zenoh.Sample) -> bool:
 class Screen:
     """The checks of one input link; thread-safe (Zenoh may call from several threads).
 
-    `check` waits for the producer to be named (`expect`), so it is called from the node's
-    thread (a direct inlet) or once `named` is set: a callback in Zenoh's thread must not wait
-    (it reads the rest of the link, and may accept and connect), so an inlet parks what comes earlier and
-    takes it when `on_named` is called.
+    `check` waits for the producer to be named (`expect`), so it is called from the node's thread (a
+    direct inlet) or once `named` is set: a callback in Zenoh's thread must not wait (it reads the
+    rest of the link, and may accept and connect), so an inlet parks what comes earlier and takes it
+    when `on_named` is called.
     """
 
     def __init__(self, key: str, accepts: type[Message] | None = None) -> None:
