@@ -292,6 +292,7 @@ class Inlet:
         self._pushed_out: dict[str | None, int] = {}  # parked realtime samples, by source
         self._releasing = False  # parked samples are being taken: newer ones park behind them
         self._park = threading.Condition()
+        self._releaser: threading.Thread | None = None  # takes what was parked (`_release`)
         self._sub: Any = None
         self._session = session
         self.direct = direct and mode == "lossless" and session is not None
@@ -335,7 +336,12 @@ class Inlet:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         with self._park:  # behind what is parked, until it is all taken
-            if not self.screen.named or self._releasing or self._parked:
+            if self.screen.named and self.mode == "lossless":
+                # wait, as for room in a full queue: parking more would hold up to
+                # PARK_LIMIT messages more than `queue` behind a slow consumer
+                while (self._releasing or self._parked) and not self._closed:
+                    self._park.wait(0.1)
+            elif not self.screen.named or self._releasing or self._parked:
                 self._park_sample(sample)
                 return
         self._take(sample)
@@ -367,7 +373,8 @@ class Inlet:
             if self._releasing or not (self._parked or self._pushed_out):
                 return
             self._releasing = True
-        threading.Thread(target=self._take_parked, name="parked", daemon=True).start()
+        self._releaser = threading.Thread(target=self._take_parked, name="parked", daemon=True)
+        self._releaser.start()
 
     def _take_parked(self) -> None:
         while True:
@@ -382,13 +389,15 @@ class Inlet:
                         self.stats.dropped += n
                 else:
                     self.screen.reject_foreign(source, n)
-            if sample is None:
+            if sample is None or self._closed:
                 return
             self._take(sample)
 
     def deliver(self, msg: Message, meta: dict[str, Any]) -> None:
         """Queue one message; in lossless mode wait while the queue is full."""
         with self._wake:
+            if self._closed:  # a parked sample taken while the inlet closed
+                return
             self.stats.emitted = max(self.stats.emitted, int(meta.get("lseq", 0)) + 1)
             if self.mode == "lossless":
                 while len(self._items) >= self.capacity and not self._closed:
@@ -497,6 +506,8 @@ class Inlet:
         with self._park:
             self._parked.clear()
             self._park.notify_all()
+        if self._releaser is not None:  # it stops at its next sample (its `deliver` returns)
+            self._releaser.join(timeout=1.0)
         if self._sub is not None:
             with self._recv_lock:
                 waiting = self._in_recv

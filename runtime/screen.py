@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from rvdslam.runtime.codec import CodecError, build, message_class, parse
+from rvdslam.runtime.codec import build, message_class, parse
 from rvdslam.runtime.messages import Message
 from rvdslam.runtime.shm import copy_body
 
@@ -45,7 +45,7 @@ def says_end(sample: zenoh.Sample) -> bool:
     """Whether a sample says it is an end of stream (not screened: whoever sent it)."""
     try:
         return parse(sample.payload.to_bytes())[0].get("control") == EOS
-    except CodecError:
+    except Exception:  # a hostile header (nested past the recursion limit, ...) is no end
         return False
 
 

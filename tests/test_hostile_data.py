@@ -206,3 +206,30 @@ def test_samples_before_the_producer_is_named_are_parked_not_refused(mode: str) 
         inlet.close()
         for s in sessions:
             s.close()
+
+
+def test_a_lossless_input_parks_no_more_once_its_producer_is_named() -> None:
+    """Once its producer is named, a lossless input's later samples wait in Zenoh's thread
+    behind the parked ones, as for room in a full queue, instead of joining the park: a slow
+    consumer then holds `queue` messages, not up to PARK_LIMIT more, and all arrive in order."""
+    sessions, inlet, group, out = _parked_link("lossless", queue=2)
+    try:
+        for i in range(5):
+            out.send(Pose(seq=i, stamp=float(i)), None)
+        _wait(lambda: len(inlet._parked) == 5, "parking")
+        inlet.screen.expect(str(sessions[1].zid()))
+        _wait(lambda: inlet.depth == 2 and len(inlet._parked) == 2, "the queue full, 2 parked")
+        for i in range(5, 15):  # the consumer takes nothing: these must not park
+            out.send(Pose(seq=i, stamp=float(i)), None)
+        with pytest.raises(AssertionError, match="timed out"):
+            _wait(lambda: len(inlet._parked) > 2, "a sample parked after naming", timeout=2.0)
+        seqs = []
+        while len(seqs) < 15:
+            taken = group.next(timeout=5.0)
+            assert taken is not None, f"stalled after {seqs}"
+            seqs.append(taken[1].msg.seq)
+        assert seqs == list(range(15)) and inlet.stats.dropped == 0 and not inlet._parked
+    finally:
+        inlet.close()
+        for s in sessions:
+            s.close()
