@@ -98,6 +98,11 @@ def test_box_filter_blanks_a_larger_colour_image_through_the_resized_mask() -> N
     assert (out.color == 0).sum() == 40 * 40 * 3
 
 
+def test_a_box_outside_the_image_cuts_everything() -> None:
+    out = BoxFilter(u_min=600, u_max=700).process("frames", frame())["frames"]  # W is 512
+    assert not out.depth.any() and not out.color.any()
+
+
 def test_box_filter_rejects_crossed_bounds() -> None:
     with pytest.raises(ValidationError, match="u_min must not exceed u_max"):
         BoxFilter(u_min=300, u_max=200)

@@ -55,11 +55,14 @@ def depth_limits(z_min: float, z_max: float, depth_scale: float) -> tuple[int, i
 
 
 # Masks are OpenCV's uint8 (255 kept): a 512x424 box filter took 3.0 ms a frame in numpy's
-# comparisons and `where`, 0.13 ms with inRange and copyTo, with the same output.
+# comparisons and `where`, 0.46 ms with inRange and copyTo, with the same output
+# (`BoxFilter().process` on a frame of recordings/scenario-arc, 200 calls, thread time).
 def in_range(depth: np.ndarray, lo: int, hi: int) -> np.ndarray:
     """uint8 mask, 255 where lo <= depth <= hi."""
     import cv2  # lazily: `rvdslam check` and `nodes` import the filters
 
+    if depth.size == 0:  # a box outside the image (OpenCV refuses an empty image)
+        return np.zeros(depth.shape, np.uint8)
     return cv2.inRange(depth, lo, hi)
 
 
@@ -67,6 +70,8 @@ def keep_where(image: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """`image` where the uint8 mask `keep` (its size, or resized to it) is set, 0 elsewhere."""
     import cv2
 
+    if image.size == 0:
+        return image.copy()
     if keep.shape != image.shape[:2]:
         keep = cv2.resize(keep, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
     return cv2.copyTo(image, keep, np.zeros_like(image))
