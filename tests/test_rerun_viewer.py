@@ -55,12 +55,13 @@ def frames(n: int = N) -> list[RGBDFrame]:
     return out
 
 
-def rows_per_entity(path: Path) -> Counter[str]:
-    """Number of logged (non-static) rows of every entity in a recording file."""
+def rows_per_entity(path: Path, static: bool = False) -> Counter[str]:
+    """Number of logged rows of every entity in a recording file (`static`: of its static
+    data, else of its timelines)."""
     store = rr.chunk.RrdReader(path).stream().collect()
     rows: Counter[str] = Counter()
     for chunk in store.stream():
-        if not chunk.is_static:
+        if chunk.is_static == static:
             rows[chunk.entity_path] += chunk.num_rows
     return rows
 
@@ -123,7 +124,8 @@ def test_saved_recording_reads_back(tmp_path: Path) -> None:
     for entity, count in per_frame.items():
         assert rows[entity] == count, entity
     assert rows["/world/mesh"] == 3
-    assert rows["/world/camera/image"] == 1  # the frustum: once, the intrinsics never change
+    assert "/world/camera/image" not in rows  # the frustum: static, once (same intrinsics)
+    assert rows_per_entity(path, static=True)["/world/camera/image"] == 1
     assert "/plots/tracking/quality" not in rows  # NaN quality is not plotted
     assert "/plots/latency_ms/tracker" not in rows  # not in these statuses
     assert node.summary() == {
@@ -265,7 +267,7 @@ def test_image_every_thins_images_only(tmp_path: Path) -> None:
     node, path = run(tmp_path, image_every=3)
     rows = rows_per_entity(path)
     assert rows["/world/camera/image/depth"] == N // 3
-    assert rows["/world/camera/image"] == 1 and rows["/world/camera"] == N
+    assert rows["/world/camera"] == N
     assert node.summary()["images"] == N // 3
 
 

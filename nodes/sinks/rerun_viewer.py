@@ -234,8 +234,9 @@ class RerunViewer(Sink):
     def _frame(self, f: RGBDFrame) -> None:
         rr, p = self.rr, self.params
         self.counts["frames"] += 1
-        # the frustum only when the intrinsics change: the viewer shows the latest one at any
-        # time, and a Pinhole cost 0.63 ms to log, a quarter of the node's time a frame
+        # the frustum only when the intrinsics change, static (the viewer shows it at any
+        # time, and its memory limit never drops it): a Pinhole cost 0.63 ms to log, a
+        # quarter of the node's time a frame
         pinhole = (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
         if pinhole != self._pinhole:
             self._pinhole = pinhole
@@ -246,6 +247,7 @@ class RerunViewer(Sink):
                     resolution=[f.width, f.height],
                     image_plane_distance=p.frustum_m,
                 ),
+                static=True,
             )
         if f.gt_pose is not None:
             self._gt(f.seq, f.gt_pose)
