@@ -186,13 +186,22 @@ def _hop_remote(key: str, n: int, period: float, delay: float, payload: str) -> 
         stdout=subprocess.PIPE,
         text=True,
     )
-    assert con.stdout is not None and con.stdout.readline().strip() == "ready"
-    args = [ep, key, str(n), str(period), payload]
-    pub = subprocess.Popen(
-        [sys.executable, "-c", PUBLISHER, *args], cwd=REPO, stdout=subprocess.PIPE, text=True
-    )
-    theirs = json.loads(pub.communicate(timeout=budget)[0].splitlines()[-1])
-    mine = json.loads(con.communicate(timeout=budget)[0].splitlines()[-1])
+    pub = None
+    try:
+        ready = con.stdout.readline().strip() if con.stdout is not None else ""
+        if ready != "ready":
+            raise RuntimeError(f"the consumer process did not start ({payload}): {ready!r}")
+        args = [ep, key, str(n), str(period), payload]
+        pub = subprocess.Popen(
+            [sys.executable, "-c", PUBLISHER, *args], cwd=REPO, stdout=subprocess.PIPE, text=True
+        )
+        theirs = json.loads(pub.communicate(timeout=budget)[0].splitlines()[-1])
+        mine = json.loads(con.communicate(timeout=budget)[0].splitlines()[-1])
+    finally:  # a hung end never outlives the bench
+        for proc in (pub, con):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
     threads = {f"consumer {k}": v for k, v in mine["threads"].items()}
     threads.update({f"producer {k}": v for k, v in theirs["threads"].items()})
     return {
