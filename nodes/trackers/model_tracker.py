@@ -229,7 +229,7 @@ class ModelTracker(Tracker):
         # 5.62 mm, levels 3 / 4 / 5 5.58 / 5.51 / 5.82 mm, velocity filter off 5.48, its eigen
         # weight 2 5.55; on debris levels 3 / 5 58.6 / 57.9 mm against 58.2 (one revolution
         # at 10 deg/s). Within 0.4 mm of each other on 50 frames: none is a gain to adopt.
-        # Nor over nine sub-sequences of the room (README "Where it loses"): ATE ratio to
+        # Nor over nine sub-sequences of the room (docs/results.md, "Where it loses"): ATE ratio to
         # Open3D's dense SLAM x0.919 as set, 0.914-0.925 with slope 2 / 8, 3 levels or no filter.
         self.difodo = (
             Difodo(

@@ -106,7 +106,7 @@ class PoseGraphParams(Params):
     # A frame-to-model tracker is measured against its fused model: its relative pose between
     # key frames i and i+k has about the same error for any k. On the upper stage its pose
     # stayed within 2 deg of the truth all revolution, while key-frame ICP edges that replaced
-    # its steps added up to 6.3 deg of roll (README, "Generalisation"). Replayed on the
+    # its steps added up to 6.3 deg of roll (docs/results.md, "Generalisation"). Replayed on the
     # model tracker's runs at 10 deg/s before the global refinement existed
     # (`bench/pose_graph_replay.py`), chained -> anchored (12 edges at weight 10, in the
     # directions below 0.02): upper_stage 44.2 -> 29.5 mm ATE
@@ -258,7 +258,7 @@ class PoseGraphParams(Params):
     # (`nodes/lib/motion_prior.py`). Replayed on the model tracker's runs of the 10 deg/s
     # study (`bench/pose_graph_replay.py`), ATE: upper_stage 24.9 -> 10.5 mm (end 6.9 mm /
     # 0.19 -> 1.4 mm / 0.04 deg), cubesat 5.46 -> 4.85 (the whole study rerun with DIFODO's
-    # strict arithmetic too: 14.6 and 4.98 mm, README "Generalisation"), geo, box_wing,
+    # strict arithmetic too: 14.6 and 4.98 mm, docs/results.md, "Generalisation"), geo, box_wing,
     # debris unchanged (no direction below the ratio); ratio 0.005 span 6 weight 10:
     # upper_stage 12.8, cubesat 4.90, sphere 1,022 mm (999 without); ratio 0.008: upper_stage
     # 9.2 but end 5.5 mm, cubesat 3.9 but end 2.0 mm; ratio 0.02 qualified no upper_stage key
