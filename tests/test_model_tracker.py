@@ -143,6 +143,25 @@ def test_colour_fused_only_when_the_mesh_is_read(arc: list[RGBDFrame]) -> None:
     assert depth_only.finish() is None  # no reader: no mesh
 
 
+def test_first_frame_loads_the_tracking_kernels() -> None:
+    """The frame that starts the model (it primes a realtime graph, outside its clock) loads
+    the ray cast's and DIFODO's kernels, which the second frame would otherwise pay for. In a
+    fresh interpreter, where nothing else has loaded them."""
+    code = f"""
+from rvdslam.nodes.drivers.tum_reader import TumReader
+from rvdslam.nodes.filters.box_filter import BoxFilter
+from rvdslam.nodes.lib import tsdf_raycast
+from rvdslam.nodes.trackers.difodo import Difodo
+from rvdslam.nodes.trackers.model_tracker import ModelTracker
+frame = next(iter(TumReader(path={str(ARC)!r}).generate()))["frames"]
+tracker = ModelTracker(method="difodo")
+tracker.process("frames", BoxFilter(v_max=380).process("frames", frame)["frames"])
+print(bool(tsdf_raycast.raycast_depth.signatures), Difodo.kernels_ready)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "True"]
+
+
 def test_zero_depth_is_lost_then_recovers(arc: list[RGBDFrame]) -> None:
     tracker = ModelTracker(method="difodo", block_resolution=8)
     blank = arc[3].replace(depth=np.zeros_like(arc[3].depth))

@@ -409,6 +409,22 @@ class ModelTracker(Tracker):
         self.frames_fused += 1
         self._since_mesh += 1
         self._last = (frame.seq, frame.stamp)
+        if self.frames_fused == 1:
+            self._load_kernels(frame, w)
+
+    def _load_kernels(self, frame: RGBDFrame, window: _Window) -> None:
+        """Load the ray cast's and DIFODO's compiled kernels with the frame that starts the
+        model, which primes the graph outside a realtime run's clock, so that the second frame,
+        inside it, does not pay for them: on the arc, in a fresh process, the second frame's CPU
+        65.6 -> 19.2 ms (the next ones 14-16), the same poses bit for bit. The view rendered is
+        thrown away; it changes no state."""
+        s = window.scale
+        self.volume.raycast(
+            self.T_map_camera, window.track_intrinsics, window.width // s, window.height // s
+        )
+        if self.difodo is not None:
+            depth = window.track(frame.depth)
+            self.difodo.pyramid(RGBDFrame(depth=depth, depth_scale=frame.depth_scale))
 
     # --- the node ---------------------------------------------------------------------------
     def process(self, port: str, msg: RGBDFrame) -> Emitted:
