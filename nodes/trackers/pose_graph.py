@@ -279,21 +279,24 @@ class PoseGraph(Processor):
         p = self.params
         guess = se3.inv(prev.T_odom) @ kf.T_odom
         T, weight = guess, 1.0
+        info = None  # the information at T, once computed (1.9 ms for a key-frame cloud)
         if p.refine_edges:
             check = self.align(kf, prev, guess, p.edge_max_dist)
             if check.accepted:
                 icp = check.T_target_source
-                info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], icp)
-                weak = constraint(info, prev.cloud, p.anchored_ratio)
+                at_icp = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], icp)
+                weak = constraint(at_icp, prev.cloud, p.anchored_ratio)
                 self.step_corrections.add(weak, se3.log(icp @ se3.inv(guess)))
                 if not self._agrees(check):
-                    T, _ = self._constrained(icp, guess, kf, prev, info)
+                    T, _ = self._constrained(icp, guess, kf, prev, at_icp)
+                    info = at_icp if T is icp else None  # ICP's answer whole: already known
                     self.refined.add((kf.index, prev.index))
                     self.weak_steps[(kf.index, prev.index)] = keep_guess(icp, guess, weak)
             else:
                 weight = UNCHECKED_WEIGHT
                 self.unchecked.add((kf.index, prev.index))
-        info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
+        if info is None:
+            info = edge_information(kf.cloud, prev.cloud, p.edge_max_dist[-1], T)
         self.graph.edges.append(
             registration().PoseGraphEdge(kf.index, prev.index, T, weight * info, uncertain=False)
         )
