@@ -353,6 +353,13 @@ class Inlet:
 
     def _park_sample(self, sample: zenoh.Sample) -> None:
         """Keep a sample until the producer is named (call with `_park` held)."""
+        if self.mode != "lossless" and says_end(sample):
+            # a session ends its stream once: a second end from it is a replay or a forgery
+            # (parked, ends that are never pushed out would fill the park to PARK_LIMIT)
+            source = source_of(sample)
+            if any(source_of(s) == source and says_end(s) for s in self._parked):
+                self._pushed_out[source] = self._pushed_out.get(source, 0) + 1
+                return
         if self.mode != "lossless" and len(self._parked) >= self.capacity:
             # the oldest message goes, never an end of stream (it may overtake the last
             # messages: it goes at a higher priority); counted once we know whose it was

@@ -233,3 +233,31 @@ def test_a_lossless_input_parks_no_more_once_its_producer_is_named() -> None:
         inlet.close()
         for s in sessions:
             s.close()
+
+
+def test_repeated_ends_of_stream_do_not_fill_a_realtime_park() -> None:
+    """Ends of stream are never pushed out of a realtime input's park; a forger repeating
+    them before the producer is named gets one parked, not PARK_LIMIT (which would then hold
+    Zenoh's thread), and the genuine frames behind it still park and arrive."""
+    sessions, inlet, group, out = _parked_link("realtime", queue=2)
+    try:
+        forged = sessions[2].declare_publisher(inlet.key)
+        _wait(lambda: forged.matching_status.matching, "the forger to reach the consumer")
+        for _ in range(300):
+            forged.put(encode_control(EOS, {"count": 1}))
+        _wait(lambda: sum(inlet._pushed_out.values()) == 299, "the repeats refused")
+        assert len(inlet._parked) == 1
+        for i in range(3):
+            out.send(Pose(seq=i, stamp=float(i)), None)
+        # the park holds `queue` 2: the forged end and the newest genuine frame
+        _wait(lambda: sum(inlet._pushed_out.values()) == 301, "the older frames pushed out")
+        assert len(inlet._parked) == 2
+        inlet.screen.expect(str(sessions[1].zid()))
+        _wait(lambda: inlet.depth == 1, "the newest genuine frame queued")
+        assert group.next(timeout=1.0)[1].msg.seq == 2
+        assert inlet.screen.rejected.get("foreign", 0) == 300 and not inlet.eos
+        assert inlet.stats.dropped == 2
+    finally:
+        inlet.close()
+        for s in sessions:
+            s.close()
