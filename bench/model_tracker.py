@@ -1,10 +1,12 @@
-"""Frame-to-model tracking: model_tracker (icp, difodo) vs Open3D's dense SLAM vs frame to frame.
+"""Frame-to-model tracking: model_tracker (icp, difodo, odometry) vs Open3D's dense SLAM.
 
 On the same frames in one run, each tracker's ATE, RPE (1 frame), end drift and rate:
 
 - `model_tracker` with `method: icp` and `method: difodo` (ours, TsdfVolume underneath), with
   its defaults and, as `..._before`, with the settings before issue 18 (`downsample: 1`,
   `integrate_every: 1`: raycast, align and fuse every frame at full resolution);
+- `model_tracker` with `method: odometry`: Open3D's dense SLAM's aligner on our model, depth
+  (PointToPlane) or depth and colour (`_hybrid`, the model fused and ray cast in colour);
 - Open3D's own `t.pipelines.slam.Model` loop, as its dense_slam example runs it
   (`track_frame_to_model` against the previous `synthesize_model_frame`, `update_frame_pose`,
   `integrate`), with the same voxel size, truncation, block resolution and depth range;
@@ -127,6 +129,7 @@ def trackers(a: argparse.Namespace) -> dict[str, Runner]:
         "color": False,
     }
     before = {"downsample": 1, "integrate_every": 1, **volume}
+    colour = {**volume, "color": True}  # Hybrid aligns the model's ray-cast colour
 
     def old(method: str) -> ModelTracker:
         """The tracker as it was before issue 18: every pixel and frame, Open3D's ray cast."""
@@ -140,6 +143,10 @@ def trackers(a: argparse.Namespace) -> dict[str, Runner]:
         "model_tracker_icp": node_runner(lambda: ModelTracker(method="icp", **volume)),
         "model_tracker_difodo_before": node_runner(lambda: old("difodo")),
         "model_tracker_difodo": node_runner(lambda: ModelTracker(method="difodo", **volume)),
+        "model_tracker_odometry": node_runner(lambda: ModelTracker(method="odometry", **volume)),
+        "model_tracker_odometry_hybrid": node_runner(
+            lambda: ModelTracker(method="odometry", odometry_method="Hybrid", **colour)
+        ),
         "difodo": node_runner(lambda: Difodo()),
         "rgbd_odometry": node_runner(lambda: RgbdOdometry(method="PointToPlane")),
     }

@@ -14,6 +14,7 @@ import sys
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from rvdslam.nodes.drivers.tum_reader import TumReader
 from rvdslam.nodes.filters.box_filter import BoxFilter
@@ -70,12 +71,14 @@ def errors(poses: list[Pose], frames: list[RGBDFrame]) -> tuple[float, float, fl
 
 # Measured (5 mm voxels, 8^3 blocks), over the 32 deg arc: icp ATE 2.5 mm, RPE 1.3 mm
 # 0.05 deg, end drift 10 mm; difodo 2.3 mm, 1.8 mm 0.07 deg, 8 mm (with Open3D's kernels
-# instead of ours: icp 2.2 mm, difodo 2.4 mm). Open3D's own
+# instead of ours: icp 2.2 mm, difodo 2.4 mm); odometry (Open3D's PointToPlane on our model)
+# 2.3 mm, 2.2 mm 0.08 deg, 11 mm. Open3D's own
 # t.pipelines.slam on the same frames: ATE 5.7 mm, RPE 2.3 mm 0.07 deg, end drift 34 mm
 # (bench/model_tracker.py).
 ARC_CASES = {
     "icp": ({"method": "icp"}, 0.0035, 0.0017, 0.07, 0.015),
     "difodo": ({"method": "difodo"}, 0.0036, 0.0022, 0.12, 0.013),
+    "odometry": ({"method": "odometry"}, 0.0035, 0.0033, 0.12, 0.016),
 }
 
 
@@ -85,7 +88,7 @@ def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
     tracker = ModelTracker(block_resolution=8, mesh_every_frames=20, **params)
     poses, meshes = run(tracker, arc)
     assert all(p.tracking_ok for p in poses)
-    if case == "icp":  # the fraction of the frame's pixels matched in the model view
+    if case in ("icp", "odometry"):  # the fraction of the frame's pixels matched in the view
         assert all(0.4 < p.quality <= 1.0 for p in poses)
     np.testing.assert_allclose(poses[0].T, np.eye(4))
     ate, rpe_t, rpe_r, drift = errors(poses, arc)
@@ -103,10 +106,13 @@ def test_arc_accuracy(arc: list[RGBDFrame], case: str) -> None:
 # wide (track at 160x120, fuse every 3rd frame). Measured: icp ATE 6.2 mm, RPE 2.4 mm
 # 0.08 deg, end drift 9 mm; difodo ATE 5.6 mm, RPE 2.3 mm 0.09 deg, end drift 22 mm (over
 # 0.25 m and 32 deg of camera motion; at full resolution, every frame fused: icp 7.2 mm,
-# difodo 5.3 mm). Open3D SLAM at 5 mm: ATE 5.5 mm, end drift 32 mm.
+# difodo 5.3 mm); odometry ATE 6.2 mm, RPE 2.7 mm 0.09 deg, end drift 2.5 mm (its bound 6
+# mm: a few mm of end drift move with any setting). Open3D SLAM at 5 mm: ATE 5.5 mm, end
+# drift 32 mm.
 KITCHEN_CASES = {
     "icp": ({"method": "icp"}, 0.011, 0.0035, 0.03),
     "difodo": ({"method": "difodo"}, 0.008, 0.004, 0.035),
+    "odometry": ({"method": "odometry"}, 0.0095, 0.004, 0.006),
 }
 
 
@@ -141,6 +147,26 @@ def test_colour_fused_only_when_the_mesh_is_read(arc: list[RGBDFrame]) -> None:
     mesh = coloured.finish()
     assert mesh is not None and mesh["mesh"].colors is not None
     assert depth_only.finish() is None  # no reader: no mesh
+
+
+def test_hybrid_odometry_aligns_the_models_colour(arc: list[RGBDFrame]) -> None:
+    """Open3D's Hybrid odometry fuses and ray casts colour though nobody reads the mesh, and
+    its colour term moves the poses off PointToPlane's; without `color` it is refused."""
+    context = NodeContext(read_outputs=frozenset(("poses", "frames")))
+    hybrid = ModelTracker(
+        method="odometry", odometry_method="Hybrid", block_resolution=8, context=context
+    )
+    depth_only = ModelTracker(method="odometry", block_resolution=8, context=context)
+    assert hybrid.volume.color and not depth_only.volume.color
+    a, _ = run(hybrid, arc[:20])
+    b, _ = run(depth_only, arc[:20])
+    assert all(p.tracking_ok for p in a)
+    steps = [np.linalg.norm(pa.T[:3, 3] - pb.T[:3, 3]) for pa, pb in zip(a, b, strict=True)]
+    assert max(steps) > 0.01  # measured up to 79 mm: colour moves it
+    ate, _, _, _ = errors(a, arc[:20])
+    assert ate < 0.03  # measured 20.5 mm, PointToPlane 2.1 (shading breaks brightness constancy)
+    with pytest.raises(ValidationError, match="Hybrid aligns colour"):
+        ModelTracker(method="odometry", odometry_method="Hybrid", color=False)
 
 
 def test_first_frame_loads_the_tracking_kernels() -> None:

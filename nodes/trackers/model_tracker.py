@@ -12,7 +12,10 @@ previous, noisy frame. Two aligners, chosen by `method`:
   staircase and its normals rough, and `rgbd_odometry_multi_scale` on the raw raycast (as
   Open3D's own SLAM does) lost half its normals to holes and biased the alignment by mm;
 - `difodo`: our DIFODO (range flow, coarse to fine) with the raycast depth as the previous
-  frame: both images share the predicted view, so DIFODO estimates the small correction.
+  frame: both images share the predicted view, so DIFODO estimates the small correction;
+- `odometry`: Open3D's `rgbd_odometry_multi_scale`, the call Open3D's dense SLAM tracks with
+  (`Model.track_frame_to_model`), frame onto the raw raycast, PointToPlane or Hybrid (depth
+  and colour: the model's colour is fused and ray cast by Open3D, which costs).
 
 Only the bounding box of the frame's valid depth is raycast, aligned and fused (a
 box-filtered frame is mostly empty), in sizes that are multiples of 8, which Open3D's ray
@@ -34,7 +37,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any, Literal, NamedTuple
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from rvdslam.nodes.lib import camera
 from rvdslam.nodes.lib.messages import Mesh, Pose, PosedFrame, RGBDFrame
@@ -141,9 +144,10 @@ class ModelTrackerParams(TrackerParams, VolumeParams):
     block_resolution: int = Field(
         8, ge=2, le=32, description="voxels per block edge (8: 4 cm blocks at 5 mm) [voxels]"
     )
-    method: Literal["icp", "difodo"] = Field(
+    method: Literal["icp", "difodo", "odometry"] = Field(
         "difodo",
-        description="aligner: difodo (ours, range flow) or icp (projective point-to-plane)",
+        description="aligner: difodo (ours, range flow), icp (projective point-to-plane) or"
+        " odometry (Open3D's multi-scale RGB-D odometry, as its dense SLAM tracks)",
     )
     prediction: Literal["constant_velocity", "last_pose"] = Field(
         "constant_velocity", description="pose the model is raycast from for each new frame"
@@ -155,6 +159,26 @@ class ModelTrackerParams(TrackerParams, VolumeParams):
         0.03, gt=0, description="icp: depth difference above which a pixel pair is an outlier [m]"
     )
     depth_huber_delta: float = Field(0.02, gt=0, description="icp: Huber threshold on depth [m]")
+    # odometry on redkitchen-50 (`bench/model_tracker.py --source kitchen --starts 0 3 6 10
+    # 15`, 5 mm voxels, load 3-6): PointToPlane with the auto 4/3 ATE 7.52 mm, x0.68 of Open3D's
+    # dense SLAM over the starts (difodo 5.52 mm, x0.89), 21 Hz per CPU second; 2/3 6.60 mm
+    # x0.77 at 11 Hz; 1/1 8.08 mm x0.54 at 4.3 Hz; but RPE over 1 s 11.7 mm 0.78 deg and end
+    # drift 10.7 mm, better than both (17.2 / 20.5 mm, 21.9 / 31.7 mm). Hybrid 31.5 mm x0.17,
+    # its colour ray cast 42 against 20 ms a frame. Not the default: see docs/results.md.
+    odometry_method: Literal["PointToPlane", "Hybrid"] = Field(
+        "PointToPlane",
+        description="odometry: Open3D's residual, depth (PointToPlane) or depth and colour"
+        " (Hybrid: needs `color`, the model's colour is ray cast)",
+    )
+    odometry_iterations: list[Annotated[int, Field(ge=1)]] = Field(
+        [6, 3, 1], min_length=1, description="odometry: iterations per level, coarsest first"
+    )
+    odometry_depth_diff: float = Field(
+        0.07, gt=0, description="odometry: depth difference of an outlier pair [m]"
+    )
+    odometry_huber_delta: float = Field(
+        0.05, gt=0, description="odometry: Huber threshold on depth [m]"
+    )
     difodo_levels: int = Field(4, ge=1, le=8, description="difodo: coarse-to-fine levels [1]")
     downsample: Annotated[int, Field(ge=1, le=8)] | Literal["auto"] = Field(
         "auto",
@@ -172,7 +196,10 @@ class ModelTrackerParams(TrackerParams, VolumeParams):
         description="fused weight a voxel needs to be raycast (min with frames fused) [frames]",
     )
     min_fitness: float = Field(
-        0.2, ge=0, le=1, description="icp: tracking lost when Open3D's fitness is below this"
+        0.2,
+        ge=0,
+        le=1,
+        description="icp, odometry: tracking lost when Open3D's fitness is below this",
     )
     min_valid_fraction: float = Field(
         0.01, ge=0, le=1, description="tracking lost when fewer frame (or model) pixels are valid"
@@ -187,11 +214,26 @@ class ModelTrackerParams(TrackerParams, VolumeParams):
         0, ge=0, description="emit the model's mesh every N fused frames (0: only at the end)"
     )
 
+    @property
+    def hybrid(self) -> bool:
+        """Aligning colour too (Open3D's Hybrid): the model fuses and ray casts colour."""
+        return self.method == "odometry" and self.odometry_method == "Hybrid"
+
+    @model_validator(mode="after")
+    def _hybrid_needs_colour(self) -> ModelTrackerParams:
+        if self.hybrid and not self.color:
+            raise ValueError(
+                "odometry_method Hybrid aligns colour, and `color` is off: set color: true"
+                " or use PointToPlane"
+            )
+        return self
+
 
 class ModelTracker(Tracker):
-    """Frame-to-model tracking against the raycast TSDF model (icp or difodo); emits its mesh.
+    """Frame-to-model tracking against the raycast TSDF model (icp, difodo or Open3D's
+    odometry); emits its mesh.
 
-    Quality: `icp` the fraction of the frame's valid pixels with a correspondence in the raycast,
+    Quality: `icp` and `odometry` the fraction of the frame's valid pixels with a correspondence in the raycast,
     `difodo` the weighted RMS range-flow residual [m]. A frame with too little depth, a model
     view with too few pixels, a failed or poorly fitting alignment, or a jump the base
     rejects is tracking lost: the pose is held, the frame is not fused and the velocity is
@@ -217,13 +259,15 @@ class ModelTracker(Tracker):
         # tracker's CPU a frame 100-101 -> 67-79 ms, integration 74 -> 40-53 ms (two pairs,
         # load 5); at load 15, integration 67-77 of 92-103 ms with colour, 33-34 of 58 without.
         # `bench.model_tracker` runs depth only, so the pipeline's tracker cost more than it.
-        colour = p.color and self.ctx.is_read("mesh")
+        colour = p.hybrid or (p.color and self.ctx.is_read("mesh"))
         self.volume = TsdfVolume.from_params(p.model_copy(update={"color": colour}))
         self.velocity = np.eye(4)  # last accepted frame-to-frame motion
-        self.criteria = [_odometry.OdometryConvergenceCriteria(n) for n in p.icp_iterations]
+        # `odometry`'s settings as Open3D takes them
+        self.criteria = [_odometry.OdometryConvergenceCriteria(n) for n in p.odometry_iterations]
         self.loss = _odometry.OdometryLossParams(
-            depth_outlier_trunc=p.depth_diff, depth_huber_delta=p.depth_huber_delta
+            depth_outlier_trunc=p.odometry_depth_diff, depth_huber_delta=p.odometry_huber_delta
         )
+        self.residual = getattr(_odometry.Method, p.odometry_method)
         # DIFODO's settings against the model, on redkitchen-50 (5 mm voxels, auto 4/3; ATE,
         # Open3D's dense SLAM 5.45 mm): occlusion slope 0 / 2 / 4 / 8 5.85 / 5.48 / 5.51 /
         # 5.62 mm, levels 3 / 4 / 5 5.58 / 5.51 / 5.82 mm, velocity filter off 5.48, its eigen
@@ -268,7 +312,7 @@ class ModelTracker(Tracker):
         self.volume.weight_threshold = min(float(self.volume.frames_integrated), p.raycast_weight)
         s = window.scale
         view = self.volume.raycast(
-            T_pred, window.track_intrinsics, window.width // s, window.height // s
+            T_pred, window.track_intrinsics, window.width // s, window.height // s, color=p.hybrid
         )
         self.volume.weight_threshold = p.weight_threshold
         t1 = time.thread_time()
@@ -276,7 +320,8 @@ class ModelTracker(Tracker):
         if np.count_nonzero(view.depth) < max(p.min_valid_fraction * window.valid / s**2, 1):
             return Motion(None, quality=0.0)
         depth = window.track(frame.depth)
-        align = self._icp if p.method == "icp" else self._difodo
+        aligners = {"icp": self._icp, "difodo": self._difodo, "odometry": self._rgbd_odometry}
+        align = aligners[p.method]
         result = align(depth, frame, view, window)
         self.timing["align"] += time.thread_time() - t1
         if result.T_prev_curr is None:
@@ -294,7 +339,11 @@ class ModelTracker(Tracker):
         # Pyramid levels halve the window exactly, and Open3D's ray caster reads its range
         # map at (u // 8, v // 8): a size not a multiple of 8 reads past that map, and rays
         # then march for minutes (seen here: a 240x180 window hung). Multiples of 8 it is.
-        levels = len(p.icp_iterations) if p.method == "icp" else p.difodo_levels
+        levels = {
+            "icp": len(p.icp_iterations),
+            "odometry": len(p.odometry_iterations),
+            "difodo": p.difodo_levels,
+        }[p.method]
         scale = self._auto(frame.width).downsample
         step = scale * math.lcm(2 ** (levels - 1), RAYCAST_STEP)
         h, w = frame.depth.shape
@@ -362,6 +411,57 @@ class ModelTracker(Tracker):
         if fitness < p.min_fitness:
             return Motion(None, quality=fitness)
         return Motion(T.numpy(), quality=fitness)
+
+    def _rgbd_odometry(
+        self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window
+    ) -> Motion:
+        """T_pred_curr by Open3D's `rgbd_odometry_multi_scale` of the frame (source) onto the
+        ray cast (target), from the identity: the library call Open3D's dense SLAM tracks
+        with (`Model.track_frame_to_model`), on our model's view."""
+        import open3d as o3d
+        import open3d.core as o3c
+        from open3d.t.pipelines import odometry as _odometry
+
+        p = self.params
+        z = depth.astype(np.float32) * np.float32(1.0 / frame.depth_scale)
+        if p.hybrid:
+            if frame.color is None or frame.color.shape[:2] != frame.depth.shape:
+                raise ValueError(
+                    f"{self.ctx.name}: odometry_method Hybrid needs colour frames of the depth's"
+                    " size; this frame has none or another size (use PointToPlane)"
+                )
+            colour = window.track(frame.color).astype(np.float32) * np.float32(1 / 255)
+            model_colour = view.color
+        else:  # PointToPlane reads no colour, but an RGBDImage has one
+            colour = model_colour = np.zeros((*z.shape, 3), np.float32)
+        source = o3d.t.geometry.RGBDImage(
+            o3d.t.geometry.Image(np.ascontiguousarray(colour)), o3d.t.geometry.Image(z)
+        )
+        target = o3d.t.geometry.RGBDImage(
+            o3d.t.geometry.Image(np.ascontiguousarray(model_colour)),
+            o3d.t.geometry.Image(np.ascontiguousarray(view.depth)),
+        )
+        fx, fy, cx, cy = window.track_intrinsics
+        K = o3c.Tensor(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]))
+        try:
+            result = _odometry.rgbd_odometry_multi_scale(
+                source,
+                target,
+                K,
+                o3c.Tensor(np.eye(4)),
+                1.0,
+                p.depth_max,
+                self.criteria,
+                self.residual,
+                self.loss,
+            )
+        except RuntimeError:  # degenerate system (too few correspondences)
+            return Motion(None, quality=0.0)
+        # Open3D divides the inliers by every pixel of the image: count valid ones instead
+        fitness = float(result.fitness) * z.size / max(np.count_nonzero(depth), 1)
+        if fitness < p.min_fitness:
+            return Motion(None, quality=fitness)
+        return Motion(result.transformation.numpy(), quality=fitness)
 
     def _difodo(
         self, depth: np.ndarray, frame: RGBDFrame, view: Raycast, window: _Window
