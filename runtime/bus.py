@@ -31,7 +31,7 @@ import zenoh
 from rvdslam.runtime.backlog import Backlog
 from rvdslam.runtime.codec import NONE, Compression, encode_control, layout
 from rvdslam.runtime.messages import Message
-from rvdslam.runtime.screen import EOS, Screen, says_end, source_of
+from rvdslam.runtime.screen import EOS, Screen, Taken, says_end, source_of
 from rvdslam.runtime.shm import SlotReader, SlotWriter
 from rvdslam.runtime.shm import available as shm_available
 
@@ -255,11 +255,12 @@ class Inlet:
     lossless: bounded FIFO of `queue` messages; when it is full the Zenoh callback waits,
     which back-pressures the producer. realtime, keep_last: only the newest `queue` are kept;
     every overwritten one is counted in `stats.dropped`. Remote samples pass `screen` first
-    (producer, type, sequence): what fails is counted there, never delivered. The callback never
-    waits for the producer to be named (Zenoh's thread reads the rest of the link, and with its
-    runtimes handed over, accepts and connects too): what comes earlier is parked, in order
-    (realtime: the newest `queue`, the others counted), and taken by a thread of its own once it is
-    named.
+    (producer, type, sequence): what fails is counted there, never delivered; a lossless input's
+    sample that arrives ahead of the next number waits there (up to `queue` of them) and is
+    taken in the producer's order. The callback never waits for the producer to be named
+    (Zenoh's thread reads the rest of the link, and with its runtimes handed over, accepts and
+    connects too): what comes earlier is parked, in order (realtime: the newest `queue`, the
+    others counted), and taken by a thread of its own once it is named.
 
     `direct` (a lossless input fed from another process, the only input of its node): the
     samples wait in Zenoh's own bounded FIFO, which blocks Zenoh's thread when full as the
@@ -284,7 +285,7 @@ class Inlet:
         self.ends_stream = ends_stream  # False: an auxiliary feed that never ends (telemetry)
         self.stats = InletStats()
         self.eos = False
-        self.screen = Screen(key, accepts)
+        self.screen = Screen(key, accepts, hold=self.capacity if mode == "lossless" else 0)
         self._items: deque[Delivery] = deque()
         self._wake = wake  # shared by all inlets of a node: notified on every arrival
         self._closed = False
@@ -293,6 +294,9 @@ class Inlet:
         self._releasing = False  # parked samples are being taken: newer ones park behind them
         self._park = threading.Condition()
         self._releaser: threading.Thread | None = None  # takes what was parked (`_release`)
+        # one thread at a time takes remote samples (Zenoh calls from one thread per link): a
+        # number taken is queued before the next one is screened, so they queue in order
+        self._taking = threading.Lock()
         self._sub: Any = None
         self._session = session
         self.direct = direct and mode == "lossless" and session is not None
@@ -318,11 +322,22 @@ class Inlet:
 
     # --- producers' threads (Zenoh's receiving thread for remote ones) -----------------
     def _accept(self, sample: zenoh.Sample) -> Delivery | None:
-        """The message of a remote sample that passes the screen; an end of stream ends the
-        input, a poke is nothing."""
+        """The message of a remote sample that passes the screen, else the next one due in
+        the screen (`_due`); a poke is nothing."""
         if sample.attachment is not None and sample.attachment.to_bytes() == POKE:
             return None
-        taken = self.screen.check(sample)
+        return self._admit(self.screen.check(sample)) or self._due()
+
+    def _due(self) -> Delivery | None:
+        """The next message the screen held that is due now (an end of stream ends the input)."""
+        while (taken := self.screen.due()) is not None:
+            item = self._admit(taken)
+            if item is not None:
+                return item
+        return None
+
+    def _admit(self, taken: Taken | None) -> Delivery | None:
+        """What the screen passed, as a delivery; an end of stream ends the input instead."""
         if taken is None:
             return None
         msg, header = taken
@@ -347,9 +362,11 @@ class Inlet:
         self._take(sample)
 
     def _take(self, sample: zenoh.Sample) -> None:
-        item = self._accept(sample)
-        if item is not None:
-            self.deliver(item.msg, item.meta)
+        with self._taking:
+            item = self._accept(sample)
+            while item is not None:
+                self.deliver(item.msg, item.meta)
+                item = self._due()
 
     def _park_sample(self, sample: zenoh.Sample) -> None:
         """Keep a sample until the producer is named (call with `_park` held)."""
@@ -445,6 +462,8 @@ class Inlet:
         was drained from Zenoh's FIFO, else blocking in it; None after an end of stream, a
         poke, or `close`."""
         with self._wake:
+            if not self._items and not self._closed:  # what the screen held, now due
+                self._queue(self._due())
             if self._items or self._closed or self.eos:
                 return None if self._closed else self.pop()
         with self._recv_lock:
@@ -469,14 +488,19 @@ class Inlet:
         queue and its depth are then as with a callback, and Zenoh's thread goes on."""
         with self._wake, self._recv_lock:
             while len(self._items) < self.capacity and not self._closed:
-                sample = self._sub.try_recv()
-                if sample is None:
-                    return
-                item = self._accept(sample)
-                if item is not None:
-                    lseq = int(item.meta.get("lseq", 0))
-                    self.stats.emitted = max(self.stats.emitted, lseq + 1)
-                    self._items.append(item)
+                item = self._due()
+                if item is None:
+                    sample = self._sub.try_recv()
+                    if sample is None:
+                        return
+                    item = self._accept(sample)
+                self._queue(item)
+
+    def _queue(self, item: Delivery | None) -> None:
+        """Queue a message taken by the node's thread (direct; call with `_wake` held)."""
+        if item is not None:
+            self.stats.emitted = max(self.stats.emitted, int(item.meta.get("lseq", 0)) + 1)
+            self._items.append(item)
 
     def poke(self) -> None:
         """Wake the node's thread if it is blocked in Zenoh's FIFO (direct inlets), from a

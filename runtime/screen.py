@@ -6,6 +6,13 @@ link's producer (the Zenoh id of the producer's data session, learnt from the ru
 from the producer. Anything else is counted per kind (`rejected` per link in status and
 summary.json), logged once per kind, and dropped: the node goes on.
 
+A lossless input takes its messages in the producer's order: one that arrives ahead of the
+next number (a copy that overtook the genuine one still in flight) is held until the numbers
+before it come, then taken after them; a second copy of a number held or taken is rejected.
+A number that never comes (it died in an outage the backlog's replay window did not cover) is
+given up once more messages than the input's queue wait behind it, or at the producer's end
+of stream: it is counted `lost`, and the stream goes on.
+
 The producer check catches stray and misconfigured publishers (another run, a replay, a tool).
 A deliberate forger can claim any source id; against them the defence is mutual TLS and
 access control (`runtime.security`), which keep them off the link altogether.
@@ -31,6 +38,7 @@ EOS = "eos"
 ANY = "*"  # accept every producer (benches and tools that publish by hand)
 PRODUCER_WAIT_S = 10.0  # a sample may beat the executor learning who its producer is
 KINDS = ("undecodable", "type", "foreign", "sequence")
+Taken = tuple[Message | None, dict[str, Any]]  # a message and its header (None: end of stream)
 
 
 def source_of(sample: zenoh.Sample) -> str | None:
@@ -56,15 +64,25 @@ class Screen:
     direct inlet) or once `named` is set: a callback in Zenoh's thread must not wait (it reads the
     rest of the link, and may accept and connect), so an inlet parks what comes earlier and takes it
     when `on_named` is called.
+
+    `hold`: how many messages past a missing number wait for it (a lossless input's queue). After
+    `check`, the caller takes what became `due` (the held run that follows, an end of stream held
+    behind it). 0, for realtime and keep_last inputs: the newest is taken at once and what is older
+    rejected - their links drop samples anyway, and waiting for one would delay the newest.
+    Held samples are kept undecoded: a shared-memory descriptor is read only when it is taken, in
+    order, so the producer never sees a later slot received before an earlier one (which frees it).
     """
 
-    def __init__(self, key: str, accepts: type[Message] | None = None) -> None:
-        self.key, self.accepts = key, accepts
+    def __init__(self, key: str, accepts: type[Message] | None = None, hold: int = 0) -> None:
+        self.key, self.accepts, self.hold = key, accepts, hold
         self.producer: str | None = None  # None: no remote producer, every sample is foreign
         self.rejected: dict[str, int] = {}
         self._known = threading.Event()
         self._lock = threading.RLock()
         self._last_seq = -1
+        self._held: dict[int, tuple[dict[str, Any], memoryview]] = {}  # by sequence number
+        self._end: int | None = None  # the producer's count, once its end of stream came
+        self._held_end: dict[str, Any] | None = None  # that end, while messages are held
         self._logged: set[str] = set()
         # where an input with shared memory finds a descriptor's arrays (`runtime.shm`)
         self.body_of: Callable[[Any], np.ndarray] | None = None
@@ -86,8 +104,9 @@ class Screen:
         """Whether a sample from session `source` comes from the link's producer (once named)."""
         return self.producer == ANY or (self.producer is not None and source == self.producer)
 
-    def check(self, sample: zenoh.Sample) -> tuple[Message | None, dict[str, Any]] | None:
-        """(message, header) of a sample to take (message None: end of stream), or None.
+    def check(self, sample: zenoh.Sample) -> Taken | None:
+        """(message, header) of a sample to take now (message None: end of stream), or None
+        (refused, or held: take what is `due` next).
 
         Everything is checked on the header before the message is built, so a sample that is
         refused never maps or copies the arrays it names (shared memory: `runtime.shm`)."""
@@ -108,29 +127,72 @@ class Screen:
         if not self.passes_source(source):
             self.reject_foreign(source)
             return None
-        if cls is None:
+        with self._lock:
+            if cls is None:
+                return self._ended(header)
+            seq = self._in_sequence(header)
+            if seq is None:
+                return None
+            if self.hold and self._end is None and seq > self._last_seq + 1:
+                self._held[seq] = (header, body)
+                return None
+            self._last_seq = seq
+            return self._built(header, body)
+
+    def due(self) -> Taken | None:
+        """The next held message to take now, in order, or the end of stream held behind them;
+        None while the held wait for a missing number. Call after `check` until None."""
+        with self._lock:
+            while self._held:
+                seq = min(self._held)
+                header, body = self._held.pop(seq)
+                if self._end is not None and seq >= self._end:
+                    self._reject("sequence", f"number {seq} past the end at {self._end}")
+                    continue
+                gap = seq > self._last_seq + 1
+                if gap and self._end is None and len(self._held) < self.hold:
+                    self._held[seq] = (header, body)  # waits for the missing number
+                    return None
+                self._last_seq = seq  # a gap given up: what never came is counted lost
+                taken = self._built(header, body)
+                if taken is not None:
+                    return taken
+            end, self._held_end = self._held_end, None
+            return None if end is None else (None, end)
+
+    def _ended(self, header: dict[str, Any]) -> Taken | None:
+        """The producer's end of stream: now, or behind the messages held (call locked)."""
+        meta = header.get("meta")
+        count = meta.get("count") if isinstance(meta, dict) else None
+        # no count (a bench's hand-made end): all that is held was sent
+        self._end = count if isinstance(count, int) else max(self._held, default=self._last_seq) + 1
+        if not self._held:
             return None, header
-        if not self._in_sequence(header):
+        self._held_end = header
+        return None
+
+    def _in_sequence(self, header: dict[str, Any]) -> int | None:
+        """A message's link sequence number if it is new: past the last one taken and not held
+        (call locked); a replay after an outage is dropped without a count."""
+        meta = header.get("meta")
+        seq = meta.get("lseq") if isinstance(meta, dict) else None
+        if not isinstance(seq, int):
+            self._reject("sequence", f"number {seq!r} after {self._last_seq}")
             return None
+        seen = seq <= self._last_seq or seq in self._held
+        if seen and _replayed(header):
+            return None  # sent again after an outage (runtime.backlog): already taken or held
+        if seen:
+            self._reject("sequence", f"number {seq} after {self._last_seq}")
+            return None
+        return seq
+
+    def _built(self, header: dict[str, Any], body: memoryview) -> Taken | None:
         try:
             return build(header, self._body(header, body)), header
         except Exception as exc:
             self._reject("undecodable", str(exc))
             return None
-
-    def _in_sequence(self, header: dict[str, Any]) -> bool:
-        """Whether a message's link sequence number is past the last one taken (then it is
-        the last one taken); a replay after an outage is dropped without a count."""
-        meta = header.get("meta")
-        seq = meta.get("lseq") if isinstance(meta, dict) else None
-        with self._lock:
-            if isinstance(seq, int) and seq <= self._last_seq and _replayed(header):
-                return False  # sent again after an outage (runtime.backlog): already taken
-            if not isinstance(seq, int) or seq <= self._last_seq:
-                self._reject("sequence", f"number {seq!r} after {self._last_seq}")
-                return False
-            self._last_seq = seq
-        return True
 
     def _body(self, header: dict[str, Any], body: memoryview) -> memoryview | np.ndarray:
         """Where the arrays are: after the header, or in a producer's shared memory."""

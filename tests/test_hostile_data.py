@@ -1,5 +1,6 @@
 """Hostile data does not kill nodes: undecodable, wrongly typed, foreign, replayed and
-out-of-order samples and forged ends of stream are counted per link and dropped."""
+out-of-order samples and forged ends of stream are counted per link and dropped; a lossless
+link still takes every genuine message in order when a copy overtakes it."""
 
 from __future__ import annotations
 
@@ -261,3 +262,126 @@ def test_repeated_ends_of_stream_do_not_fill_a_realtime_park() -> None:
         inlet.close()
         for s in sessions:
             s.close()
+
+
+class _OrderedLink:
+    """A named producer and a forger who claims to be it, both reaching one lossless consumer,
+    whose thread takes every message until the end of stream (`taken`, sequence numbers)."""
+
+    def __init__(self, direct: bool, queue: int) -> None:
+        ep, ep2 = free_tcp_endpoint(), free_tcp_endpoint()
+        self.sessions = [open_session([ep], []), open_session([ep2], [ep]), open_session([], [ep])]
+        consumer, producer, forger = self.sessions
+        key = keys.data(f"ordered-{direct}", "tracker", "poses")
+        self.group = InletGroup(wake=threading.Condition())
+        self.inlet = Inlet(consumer, key, "lossless", queue, self.group.wake, direct=direct)
+        self.group.inlets["poses"] = self.inlet
+        LOCAL.remove(self.inlet)  # the consumer stands for another process: Zenoh delivers only
+        self.inlet.screen.expect(str(producer.zid()))
+        self.out = Outlet(producer, key)
+        self.forged = forger.declare_publisher(key)
+        _wait(lambda: self.out.matched() and self.forged.matching_status.matching, "the link")
+        self.taken: list[int] = []
+        self._consumer = threading.Thread(target=self._take_all)
+        self._consumer.start()
+
+    def _take_all(self) -> None:
+        while not self.group.all_drained:
+            got = self.group.next(timeout=0.1)
+            if got is not None:
+                self.taken.append(got[1].msg.seq)
+
+    def copy(self, seq: int) -> None:
+        """The forger puts a copy of the producer's message `seq`, naming the producer."""
+        meta = {"lseq": seq, "cap": None, "sent": time.time()}
+        self.forged.put(
+            encode(Pose(seq=seq, stamp=float(seq)), meta),
+            source_info=zenoh.SourceInfo(self.out._pub.id, seq),
+        )
+
+    def send(self, *seqs: int) -> None:
+        """The producer sends these messages; the numbers it skips die on the way."""
+        for seq in seqs:
+            self.out.sent = seq
+            self.out.send(Pose(seq=seq, stamp=float(seq)), None)
+
+    def held(self) -> list[int]:
+        return sorted(self.inlet.screen._held)
+
+    def end(self, count: int) -> None:
+        """The producer's end of stream after `count` messages; the consumer's thread ends."""
+        self.out.sent = count
+        self.out.send_eos()
+        self._consumer.join(timeout=30.0)
+        assert not self._consumer.is_alive(), f"no end of stream after {self.taken}"
+
+    def close(self) -> None:
+        self.inlet.close()
+        self._consumer.join(timeout=5.0)
+        for s in self.sessions:
+            s.close()
+
+
+@pytest.mark.parametrize("direct", [False, True], ids=["callback", "direct"])
+def test_a_copy_that_overtakes_its_genuine_message_waits_for_those_before_it(direct: bool) -> None:
+    """CI failed on a split run because a replay of a genuine pose reached the ground before
+    the genuine one still in flight: the numbers in between were then refused and lost. On a
+    lossless link the copy waits; the genuine one, arriving second, is the repeat refused."""
+    link = _OrderedLink(direct, queue=4)
+    try:
+        link.send(0, 1)
+        _wait(lambda: link.taken == [0, 1], "the first two")
+        link.copy(3)
+        _wait(lambda: link.held() == [3], "the copy held")
+        assert link.inlet.screen.total == 0
+        link.send(2, 3)
+        link.end(4)
+        assert link.taken == [0, 1, 2, 3] and link.inlet.screen.rejected == {"sequence": 1}
+        s = link.inlet.stats
+        assert (s.received, s.emitted, link.inlet.lost) == (4, 4, 0) and not link.held()
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("direct", [False, True], ids=["callback", "direct"])
+def test_a_number_that_never_comes_is_given_up_past_the_queue_and_counted_lost(
+    direct: bool,
+) -> None:
+    """A message that died on the way holds the ones after it back only while they fit the
+    input's queue (2): the next one gives it up, it is counted lost, and the stream goes on."""
+    link = _OrderedLink(direct, queue=2)
+    try:
+        link.send(0)
+        _wait(lambda: link.taken == [0], "the first")
+        link.send(2, 3)  # 1 died
+        _wait(lambda: link.held() == [2, 3], "two held")
+        assert link.taken == [0] and link.inlet.depth == 0
+        link.send(4)
+        _wait(lambda: link.taken == [0, 2, 3, 4], "the stream going on without 1")
+        link.send(5)
+        link.end(6)
+        assert link.taken == [0, 2, 3, 4, 5] and link.inlet.screen.total == 0
+        s = link.inlet.stats
+        assert (s.received, s.emitted, link.inlet.lost) == (5, 6, 1)
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("direct", [False, True], ids=["callback", "direct"])
+def test_the_end_of_stream_takes_what_is_held_and_refuses_numbers_never_sent(
+    direct: bool,
+) -> None:
+    """At the producer's end of stream (it sent `count`), what is held is taken in order, the
+    missing numbers before it counted lost; a held number past `count` was never sent."""
+    link = _OrderedLink(direct, queue=4)
+    try:
+        link.send(0, 2)  # 1 died
+        link.copy(7)  # a number the producer never sends
+        _wait(lambda: link.held() == [2, 7], "two held")
+        assert link.taken == [0]
+        link.end(3)
+        assert link.taken == [0, 2] and link.inlet.screen.rejected == {"sequence": 1}
+        s = link.inlet.stats
+        assert (s.received, s.emitted, link.inlet.lost) == (2, 3, 1) and not link.held()
+    finally:
+        link.close()

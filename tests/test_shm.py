@@ -197,15 +197,16 @@ def test_hostile_descriptors_are_refused_and_the_link_goes_on() -> None:
             [shm.HOST, ring.name, 0, 10**9, []],  # a stamp the slot does not hold
             "not a descriptor",
         ]
+        # numbered next in line: a lossless input holds numbers past the next one (runtime.screen)
         for i, desc in enumerate(forgeries):
-            link.out._put(_forged(link, desc, lseq=100 + i))
+            link.out._put(_forged(link, desc, lseq=1 + i))
         # arrays that would reach past the slot: the stamp is right, the offsets are not
-        lay = layout(_frame(0), {"lseq": 200})
+        lay = layout(_frame(0), {"lseq": len(forgeries) + 1})
         lay.header["arrays"]["depth"][2] = ring.slot_size - 8
         link.out._put(frame_header({**lay.header, "shm": [shm.HOST, ring.name, 0, 1, []]}))
         _wait(lambda: link.inlet.screen.total == len(forgeries) + 1)
         assert link.inlet.screen.rejected == {"undecodable": len(forgeries) + 1}
-        link.out.sent = 300
+        link.out.sent = len(forgeries) + 2
         link.out.send(_frame(7), time.time())
         link.out.send_eos()
         assert link.take().seq == 7 and link.take() is None
