@@ -6,7 +6,8 @@ their steps are exact; the later steps carry roll noise (0.5 deg a step about th
 sight) that their information says is nearly unobserved, as on the upper stage's end-on disc.
 The prior fitted on the first 12 must pull the roll back; a motion that is not one constant
 twist (its axis precessing 90 deg over the run) must get a weak prior, and none beyond the
-misfit bound. When every key frame qualifies but the later steps' roll is wrong (the upper
+misfit bound. Where the clouds constrain no rotation at all for the first half of the run (the
+bare sphere), the model fitted on the second half must carry those key frames' poses. When every key frame qualifies but the later steps' roll is wrong (the upper
 stage's side views: their clouds pass the self test, their roll still adds up), the fit to the
 graph's edges in their own information must still find the true twist.
 """
@@ -112,7 +113,7 @@ def fitted(
     good = np.arange(KEYS) < GOOD if good is None else good
     stamps = DT * np.arange(KEYS)
     return motion_prior.fit(
-        poses_of(graph), stamps, good, np.zeros(KEYS, int), 6, 5, edges_of(graph)
+        poses_of(graph), stamps, good, np.zeros(KEYS, int), 6, 5, edges_of(graph), 3.0
     )
 
 
@@ -144,7 +145,7 @@ def test_the_prior_pulls_the_unobserved_roll_back() -> None:
 def test_no_edges_across_lost_tracking() -> None:
     truth = constant_spin()
     model = motion_prior.fit(
-        truth, DT * np.arange(KEYS), np.ones(KEYS, bool), np.zeros(KEYS, int), 6, 5, []
+        truth, DT * np.arange(KEYS), np.ones(KEYS, bool), np.zeros(KEYS, int), 6, 5, [], 3.0
     )
     assert model is not None
     graph = registration.PoseGraph()
@@ -159,14 +160,14 @@ def test_no_edges_across_lost_tracking() -> None:
 def test_a_motion_that_is_not_one_twist_gets_a_weak_prior() -> None:
     truth = precessing()
     stamps, segments = DT * np.arange(KEYS), np.zeros(KEYS, int)
-    model = motion_prior.fit(truth, stamps, np.ones(KEYS, bool), segments, 6, 5, [])
+    model = motion_prior.fit(truth, stamps, np.ones(KEYS, bool), segments, 6, 5, [], 3.0)
     assert model is not None
     print(f"misfit {model.misfit_deg:.2f} deg, weight {model.weight(1.0, 10.0):.3f}")
     assert model.weight(1.0, 10.0) < 0.2
     assert model.weight(1.0, 0.5 * model.misfit_deg) == 0.0  # beyond the bound: no prior
     # too few well-observed steps: no fit at all
     few = np.arange(KEYS) < 3
-    assert motion_prior.fit(truth, stamps, few, segments, 6, 5, []) is None
+    assert motion_prior.fit(truth, stamps, few, segments, 6, 5, [], 3.0) is None
 
 
 def test_the_fit_to_the_edges_ignores_the_poses_weak_roll() -> None:
@@ -201,3 +202,75 @@ def test_the_fit_to_the_edges_takes_edges_without_information_in_some_directions
     edges = [(1, 0, step, np.diag(STRONG)), (2, 1, step, roll_only)]
     fitted_twist = motion_prior.fit_edges(eta + 1e-3, stamps, edges)
     assert np.allclose(fitted_twist, eta, atol=1e-6)
+
+
+def sphere_graph(truth: list[np.ndarray], seed: int) -> registration.PoseGraph:
+    """Odometry edges of `truth` whose first half observes no rotation (information 1e-9 of
+    the strong one there, as on the bare sphere) and turns 1 deg off a step about each axis;
+    a second half exact."""
+    rng = np.random.default_rng(seed)
+    graph = registration.PoseGraph()
+    graph.nodes.append(registration.PoseGraphNode(truth[0]))
+    T = truth[0]
+    for k in range(KEYS - 1):
+        step = se3.inv(truth[k]) @ truth[k + 1]
+        info = STRONG
+        if k < KEYS // 2:
+            step = step @ se3.exp(np.concatenate([np.zeros(3), np.radians(rng.normal(0, 1, 3))]))
+            info = STRONG * np.array([1e-9, 1e-9, 1e-9, 1, 1, 1])
+        T = T @ step
+        graph.nodes.append(registration.PoseGraphNode(T))
+        graph.edges.append(registration.PoseGraphEdge(k + 1, k, step, np.diag(info), False))
+    return graph
+
+
+def wrong_pairs(truth: list[np.ndarray]) -> list[motion_prior.Edge]:
+    """Certain edges 8 key frames apart among the observed ones, 29 deg off (rx 0.5 rad), as
+    the sphere's refinement pairs are where the stub is in view."""
+    off = se3.exp(np.array([0, 0, 0, 0.5, 0, 0]))
+    return [
+        (t + 8, t, se3.inv(truth[t]) @ truth[t + 8] @ off, np.diag(STRONG))
+        for t in range(KEYS // 2, KEYS - 8)
+    ]
+
+
+def test_the_model_carries_key_frames_that_observe_no_rotation() -> None:
+    truth = constant_spin()
+    graph = sphere_graph(truth, seed=3)
+    stamps, segments = DT * np.arange(KEYS), np.zeros(KEYS, int)
+    free = np.arange(KEYS) <= KEYS // 2  # the first half's clouds constrain no rotation
+    eta = se3.log(se3.inv(truth[0]) @ truth[1]) / DT
+    edges = edges_of(graph) + wrong_pairs(truth)
+    model = motion_prior.fit(poses_of(graph), stamps, ~free, segments, 6, 5, edges, 3.0)
+    assert model is not None
+    # the wrong pairs are gated out: fitted to every edge, the twist follows them
+    assert np.allclose(model.twist, eta, atol=1e-6)
+    misled = motion_prior.fit(poses_of(graph), stamps, ~free, segments, 6, 5, edges, 180.0)
+    assert misled is not None and not np.allclose(misled.twist, eta, atol=1e-3)
+    assert motion_prior.weight(model, free, 1.0, 1.0) == 1.0  # whatever the misfit
+    assert motion_prior.inferred(free, stamps, model) == [
+        {"keyframes": KEYS // 2 + 1, "from_s": 0.0, "to_s": 12.0, "from_deg": 0.0, "to_deg": 120.0}
+    ]
+
+    def claim(s: int, t: int, T: np.ndarray) -> np.ndarray | None:
+        if not (free[s] or free[t]):
+            return None
+        return np.diag(1000 * STRONG * np.array([1e-9, 1e-9, 1e-9, 0, 0, 0]) + 1e-2)
+
+    before = rotation_error_deg(truth[: KEYS // 2], poses_of(graph)[: KEYS // 2])
+    motion_prior.add_edges(graph, model, stamps, segments, 6, claim)
+    optimise(graph)
+    after = rotation_error_deg(truth[: KEYS // 2], poses_of(graph)[: KEYS // 2])
+    print(f"unobserved key frames' largest rotation error {before:.2f} -> {after:.3f} deg")
+    assert before > 5.0  # 1 deg a step about each axis adds up
+    assert after < 0.01 * before
+
+
+def test_a_tumble_seen_all_along_gets_no_constant_spin() -> None:
+    truth = precessing()
+    stamps, segments = DT * np.arange(KEYS), np.zeros(KEYS, int)
+    model = motion_prior.fit(truth, stamps, np.ones(KEYS, bool), segments, 6, 5, [], 3.0)
+    assert model is not None
+    observed = np.zeros(KEYS, bool)  # no key frame lacks rotation: the misfit decides
+    assert motion_prior.weight(model, observed, 1.0, 1.0) == 0.0
+    assert motion_prior.inferred(observed, stamps, model) == []

@@ -17,6 +17,12 @@ camera, departs by more the longer the span, and `weight` falls with the misfit,
 beyond a bound. `add_edges` then puts edges in the pose graph carrying the model's relative
 pose in the directions the clouds leave weak (the stage's roll, every rotation of the bare
 sphere), as Tweddle et al.'s factor graph of a tumbling SPHERES target adds dynamics factors.
+
+Key frames whose own clouds constrain no rotation at all (the bare sphere) cannot test the
+model, nor can the graph's poses beside them (on the sphere even the true twist misfits them
+by 5.9 deg, their noise): there the model is all that is known, and `inferred` says which
+stretches of the run its rotation came from, so a user reads "inferred from a constant spin,
+not observed".
 """
 
 from __future__ import annotations
@@ -67,6 +73,15 @@ class Fit:
         }
 
 
+def weight(model: Fit, free: np.ndarray, misfit_ref_deg: float, misfit_max_deg: float) -> float:
+    """The prior's weight: 1 when some key frames' clouds constrain no rotation (`free`), the
+    model being all that is known of them, whatever its misfit against the graph's poses (on
+    the sphere even the true twist misfits them by 5.9 deg: their noise; a target tumbling
+    where nothing is observed gets the constant spin too, no measurement can refuse it);
+    otherwise `Fit.weight`, so a tumble seen all along gets none."""
+    return 1.0 if np.any(free) else model.weight(misfit_ref_deg, misfit_max_deg)
+
+
 def _good_in_one_stretch(good: np.ndarray, segments: np.ndarray, i: int, j: int) -> bool:
     """Key frames i and j both qualify and lie in one tracked stretch."""
     return bool(good[i] and good[j] and segments[i] == segments[j])
@@ -84,12 +99,14 @@ def fit(
     span: int,
     min_steps: int,
     edges: list[Edge],
+    gate_deg: float,
 ) -> Fit | None:
     """The constant body twist of the key frames' `poses` (T_map_camera) at `stamps` [s]:
     started from the steps between consecutive key frames that are both `good` (their clouds
     constrain every direction) and in one `segments` stretch (None with fewer than
-    `min_steps` of them), then fitted to the graph's `edges` (`fit_edges`). The misfit is
-    measured on every such pair up to `span` key frames apart.
+    `min_steps` of them), then fitted to those of the graph's `edges` whose relative pose the
+    start predicts to within `gate_deg` (`fit_edges`). The misfit is measured on every such
+    pair up to `span` key frames apart.
 
     Fitted to the edges rather than the poses' steps alone (replays of the 10 deg/s study's
     model-tracker runs, rate against the true 10 deg/s): upper_stage 10.023 -> 10.0001 deg/s,
@@ -102,7 +119,8 @@ def fit(
             twists.append(se3.log(se3.inv(poses[i]) @ poses[i + 1]) / dt)
     if len(twists) < min_steps:
         return None
-    twist = fit_edges(np.median(np.array(twists), axis=0), stamps, edges)
+    start = np.median(np.array(twists), axis=0)
+    twist = fit_edges(start, stamps, agreeing(edges, start, stamps, gate_deg))
     misfits = []
     for i in range(len(poses)):
         for j in range(i + 1, min(i + span + 1, len(poses))):
@@ -111,6 +129,45 @@ def fit(
                 graph = se3.inv(poses[i]) @ poses[j]
                 misfits.append(np.degrees(se3.rotation_angle(se3.inv(model) @ graph)))
     return Fit(twist, len(twists), len(misfits), float(np.median(misfits)))
+
+
+def agreeing(
+    edges: list[Edge], twist: np.ndarray, stamps: np.ndarray, gate_deg: float
+) -> list[Edge]:
+    """The `edges` whose T_target_source departs from `twist`'s relative pose by at most
+    `gate_deg` of rotation. On the sphere the refinement's pairs, chosen by the graph's wrong
+    poses, are 11-116 deg off the truth where the stub is in view: fitted to every edge, the
+    twist went from the steps' median (9.975 deg/s, axis 4.6 deg off) to 12.0 deg/s, axis 54
+    deg off; to the edges within 1 deg of the median, 9.979 deg/s, axis 3.2 deg off."""
+    stamps = np.asarray(stamps, dtype=float)
+    out = []
+    for s, t, T, info in edges:
+        model = se3.exp(twist * float(stamps[s] - stamps[t]))
+        if np.degrees(se3.rotation_angle(se3.inv(np.asarray(T)) @ model)) <= gate_deg:
+            out.append((s, t, T, info))
+    return out
+
+
+def inferred(free: np.ndarray, stamps: np.ndarray, model: Fit) -> list[dict[str, float]]:
+    """The stretches of consecutive `free` key frames (their clouds constrain no rotation),
+    from the first's stamp to the last's [s] and the spin `model` turns the target through
+    from the run's first key frame to each [deg]: where the rotation is inferred from the
+    constant spin, not observed."""
+    stamps = np.asarray(stamps, dtype=float)
+    rate = float(np.degrees(np.linalg.norm(model.twist[3:])))
+    spans, k = [], 0
+    while k < len(free):
+        if not free[k]:
+            k += 1
+            continue
+        end = k
+        while end + 1 < len(free) and free[end + 1]:
+            end += 1
+        t0, t1 = float(stamps[k] - stamps[0]), float(stamps[end] - stamps[0])
+        spans.append({"keyframes": end - k + 1, "from_s": round(t0, 3), "to_s": round(t1, 3),
+                      "from_deg": round(rate * t0, 1), "to_deg": round(rate * t1, 1)})  # fmt: skip
+        k = end + 1
+    return spans
 
 
 def fit_edges(start: np.ndarray, stamps: np.ndarray, edges: list[Edge]) -> np.ndarray:

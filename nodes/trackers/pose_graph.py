@@ -63,7 +63,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rvdslam.nodes.lib import alignment, degeneracy, graph_refinement, motion_prior, se3
+from rvdslam.nodes.lib import alignment, graph_refinement, motion_prior, se3
 from rvdslam.nodes.lib import keyframe_cloud as clouds
 from rvdslam.nodes.lib import step_errors as steps
 from rvdslam.nodes.lib.alignment import Alignment, Gate, registration
@@ -682,7 +682,9 @@ class PoseGraph(Processor):
         the optimised graph now bends a checked odometry edge in the directions its data
         constrains by more than `loop_agree_deg` and more than before (`_inconsistency_deg`
         over the edges the graph had before the change, so the change's own edges do not
-        judge it), the graph is restored as it was before. True when the change is kept."""
+        judge it), the graph is restored as it was before; a motion prior that infers key
+        frames' rotation (`inferred`) is not judged by edges that carry noise there. True when
+        the change is kept."""
         saved = self._snapshot()
         before = self._inconsistency_deg()
         record = change()
@@ -690,7 +692,12 @@ class PoseGraph(Processor):
             return False
         after = self._inconsistency_deg(saved[1])  # the edges that were there before
         record["inconsistency_deg"] = [round(before, 3), round(after, 3)]
-        record["kept"] = after <= max(before, self.params.loop_agree_deg)
+        # A prior that carries key frames observing no rotation is kept: the edges it bends
+        # are the wrong ones (the sphere's 24 edges bent beyond 3 deg by the prior were
+        # each wrong by as much against the truth: 13.0 deg on one 13.5 deg off)
+        record["kept"] = bool(record.get("inferred")) or after <= max(
+            before, self.params.loop_agree_deg
+        )
         if not record["kept"]:
             self._roll_back(saved)
         return bool(record["kept"])
@@ -723,7 +730,9 @@ class PoseGraph(Processor):
         key frames whose own clouds constrain every direction, fitted to every edge), add
         edges carrying its relative poses between key frames up to `prior_span` apart in the
         directions their clouds leave weak (below `prior_claim_ratio`), weighted by the fit
-        (`prior_weight` times `Fit.weight`, none beyond `prior_max_misfit_deg`), and optimise.
+        (`prior_weight` times `motion_prior.weight`: none beyond `prior_max_misfit_deg`, full
+        when some key frames' clouds constrain no rotation at `prior_free_ratio`, reported as
+        `inferred`), and optimise.
         Recorded in `self.prior` with its CPU, which it returns for `_checked` (None: no edge
         added)."""
         c0 = time.thread_time()
@@ -739,16 +748,22 @@ class PoseGraph(Processor):
         poses = [self.node_pose(k.index) for k in kfs]
         stamps = np.array([k.stamp for k in kfs])
         segments = np.array([k.segment for k in kfs])
-        good = np.array([not self._self_constraint(k).degenerate for k in kfs])
+        own = [self._own_information(k) for k in kfs]
+        good = np.array([not constraint(i, k.cloud, p.prior_ratio).degenerate
+                         for i, k in zip(own, kfs, strict=True)])  # fmt: skip
+        free = np.array([constraint(i, k.cloud, p.prior_free_ratio).constrained.sum() <= 3
+                         for i, k in zip(own, kfs, strict=True)])  # fmt: skip
         edges = [(e.source_node_id, e.target_node_id, np.array(e.transformation),
                   np.array(e.information)) for e in self.graph.edges]  # fmt: skip
         fit = motion_prior.fit(
-            poses, stamps, good, segments, p.prior_span, p.prior_min_steps, edges
-        )
+            poses, stamps, good, segments, p.prior_span, p.prior_min_steps, edges,
+            p.prior_fit_gate_deg,
+        )  # fmt: skip
         self.prior = {"fit": None if fit is None else fit.summary(), "edges": 0}
         if fit is None:
             return None
-        weight = fit.weight(p.prior_misfit_deg, p.prior_max_misfit_deg)
+        self.prior["inferred"] = motion_prior.inferred(free, stamps, fit)
+        weight = motion_prior.weight(fit, free, p.prior_misfit_deg, p.prior_max_misfit_deg)
         self.prior["weight"] = round(weight, 4)
         if weight == 0:
             return None
@@ -767,11 +782,10 @@ class PoseGraph(Processor):
         self._optimise()
         return self.prior
 
-    def _self_constraint(self, kf: KeyFrame) -> degeneracy.Constraint:
-        """Which directions `kf`'s own cloud constrains (its alignment onto itself), at
-        `prior_ratio`."""
-        info = edge_information(kf.cloud, kf.cloud, self.params.edge_max_dist[-1], np.eye(4))
-        return constraint(info, kf.cloud, self.params.prior_ratio)
+    def _own_information(self, kf: KeyFrame) -> np.ndarray:
+        """The information of `kf`'s own cloud aligned onto itself: which directions its view
+        constrains."""
+        return edge_information(kf.cloud, kf.cloud, self.params.edge_max_dist[-1], np.eye(4))
 
     def _refine_pair(
         self, s: int, t: int, guess: np.ndarray

@@ -284,6 +284,29 @@ class PoseGraphParams(Params):
         description="motion prior: a key frame qualifies for the fit's start and its misfit "
         "when its own cloud constrains every direction by this fraction of the strongest [1]",
     )
+    # The third-weakest direction of a key frame's own cloud, relative to its strongest
+    # (model tracker, the 10 deg/s study): the bare sphere 4.9e-3 to 1.2e-2 (35 of 86 key
+    # frames), its stub in view 1.9e-2 to 3.0e-2, every other library target and the room
+    # 4.1e-2 (cubesat) and more
+    prior_free_ratio: float = Field(
+        0.015,
+        ge=0,
+        lt=1,
+        description="motion prior: a key frame whose own cloud constrains no rotation by this "
+        "fraction of the strongest direction takes its rotation from the model whatever the "
+        "fit's misfit (reported as inferred) [1]",
+    )
+    # Replayed on the 10 deg/s study's model-tracker runs (ATE, end drift; every edge
+    # before): 1 deg sphere 26.1 mm, 114 mm / 2.0 deg; cubesat 3.34 -> 2.96 mm, 1.39 -> 1.47
+    # mm; upper_stage 2.64 -> 2.49 mm, 0.65 -> 0.78 mm; geo, box_wing, debris, the room to the
+    # digit. 3 deg: sphere 39.2 mm, 162 mm / 3.6 deg; upper_stage 2.68 mm; the rest as before
+    prior_fit_gate_deg: float = Field(
+        1.0,
+        gt=0,
+        le=180,
+        description="motion prior: the twist is fitted to the edges whose relative pose the "
+        "key-frame steps' median twist predicts to within this rotation [deg]",
+    )
     # The stage's pairs leave roll at 3e-3 to 1.4e-2 of the strongest direction, side views
     # included, and those side views' roll errors added up to 1.5 deg in the refined graph;
     # replayed on the 10 deg/s study's model-tracker runs with the fit to the edges (ATE, end
