@@ -65,8 +65,11 @@ class Fit:
         return 1.0 / (1.0 + (self.misfit_deg / misfit_ref_deg) ** 2)
 
     def summary(self) -> dict[str, Any]:
+        w = self.twist[3:]
         return {
-            "rate_deg_s": round(float(np.degrees(np.linalg.norm(self.twist[3:]))), 4),
+            "rate_deg_s": round(float(np.degrees(np.linalg.norm(w))), 4),
+            # the spin axis as the station-keeping camera sees it (its frame, a constant)
+            "axis_camera": [round(float(a), 4) for a in w / max(float(np.linalg.norm(w)), 1e-12)],
             "steps": self.steps,
             "pairs": self.pairs,
             "misfit_deg": round(self.misfit_deg, 4),
