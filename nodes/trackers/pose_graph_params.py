@@ -286,8 +286,8 @@ class PoseGraphParams(Params):
     )
     # The third-weakest direction of a key frame's own cloud, relative to its strongest
     # (model tracker, the 10 deg/s study): the bare sphere 4.9e-3 to 1.2e-2 (35 of 86 key
-    # frames), its stub in view 1.9e-2 to 3.0e-2, every other library target and the room
-    # 4.1e-2 (cubesat) and more
+    # frames), its other 51 (the stub in view) 1.4e-2 to 3.0e-2, every other library target
+    # and the room 4.1e-2 (cubesat) and more
     prior_free_ratio: float = Field(
         0.015,
         ge=0,
