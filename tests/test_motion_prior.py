@@ -245,7 +245,7 @@ def test_the_model_carries_key_frames_that_observe_no_rotation() -> None:
     assert model is not None
     # the wrong pairs are gated out: fitted to every edge, the twist follows them
     assert np.allclose(model.twist, eta, atol=1e-6)
-    misled = motion_prior.fit(poses_of(graph), stamps, ~free, segments, 6, 5, edges, 180.0)
+    misled = motion_prior.fit(poses_of(graph), stamps, ~free, segments, 6, 5, edges, None)
     assert misled is not None and not np.allclose(misled.twist, eta, atol=1e-3)
     axis = eta[3:] / np.linalg.norm(eta[3:])
     assert np.allclose(model.summary()["axis_camera"], axis, atol=1e-4)

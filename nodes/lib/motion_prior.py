@@ -102,13 +102,13 @@ def fit(
     span: int,
     min_steps: int,
     edges: list[Edge],
-    gate_deg: float,
+    gate_deg: float | None,
 ) -> Fit | None:
     """The constant body twist of the key frames' `poses` (T_map_camera) at `stamps` [s]:
     started from the steps between consecutive key frames that are both `good` (their clouds
     constrain every direction) and in one `segments` stretch (None with fewer than
     `min_steps` of them), then fitted to those of the graph's `edges` whose relative pose the
-    start predicts to within `gate_deg` (`fit_edges`). The misfit is measured on every such
+    start predicts to within `gate_deg` (None: every edge; `fit_edges`). The misfit is measured on every such
     pair up to `span` key frames apart.
 
     Fitted to the edges rather than the poses' steps alone (replays of the 10 deg/s study's
@@ -123,7 +123,8 @@ def fit(
     if len(twists) < min_steps:
         return None
     start = np.median(np.array(twists), axis=0)
-    twist = fit_edges(start, stamps, agreeing(edges, start, stamps, gate_deg))
+    gated = edges if gate_deg is None else agreeing(edges, start, stamps, gate_deg)
+    twist = fit_edges(start, stamps, gated)
     misfits = []
     for i in range(len(poses)):
         for j in range(i + 1, min(i + span + 1, len(poses))):

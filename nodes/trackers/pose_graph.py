@@ -755,10 +755,13 @@ class PoseGraph(Processor):
                          for i, k in zip(own, kfs, strict=True)])  # fmt: skip
         edges = [(e.source_node_id, e.target_node_id, np.array(e.transformation),
                   np.array(e.information)) for e in self.graph.edges]  # fmt: skip
+        # the edges gated only where some key frames observe no rotation (the sphere's
+        # refinement pairs, 11-116 deg off): a 1 deg gate everywhere took cubesat 3.34 -> 2.96
+        # mm but KISS-ICP's upper_stage 2.68 -> 3.25 (the 10 deg/s study replayed)
+        gate = p.prior_fit_gate_deg if free.any() else None
         fit = motion_prior.fit(
-            poses, stamps, good, segments, p.prior_span, p.prior_min_steps, edges,
-            p.prior_fit_gate_deg,
-        )  # fmt: skip
+            poses, stamps, good, segments, p.prior_span, p.prior_min_steps, edges, gate
+        )
         self.prior = {"fit": None if fit is None else fit.summary(), "edges": 0}
         if fit is None:
             return None

@@ -296,15 +296,14 @@ class PoseGraphParams(Params):
         "fraction of the strongest direction takes its rotation from the model whatever the "
         "fit's misfit (reported as inferred) [1]",
     )
-    # Replayed on the 10 deg/s study's model-tracker runs (ATE, end drift; every edge
-    # before): 1 deg sphere 26.1 mm, 114 mm / 2.0 deg; cubesat 3.34 -> 2.96 mm, 1.39 -> 1.47
-    # mm; upper_stage 2.64 -> 2.49 mm, 0.65 -> 0.78 mm; geo, box_wing, debris, the room to the
-    # digit. 3 deg: sphere 39.2 mm, 162 mm / 3.6 deg; upper_stage 2.68 mm; the rest as before
+    # Replayed on the 10 deg/s study's sphere (model tracker; every edge before: no prior,
+    # 1,179 mm): 1 deg 26.1 mm, 114 mm / 2.0 deg; 3 deg 39.2 mm, 162 mm / 3.6 deg
     prior_fit_gate_deg: float = Field(
         1.0,
         gt=0,
         le=180,
-        description="motion prior: the twist is fitted to the edges whose relative pose the "
+        description="motion prior: when some key frames observe no rotation "
+        "(`prior_free_ratio`), the twist is fitted only to the edges whose relative pose the "
         "key-frame steps' median twist predicts to within this rotation [deg]",
     )
     # The stage's pairs leave roll at 3e-3 to 1.4e-2 of the strongest direction, side views
