@@ -1,11 +1,12 @@
 """Where one cross-process hop of a 1,085,440-byte frame at 30 Hz spends its time.
 
 The producer (a process of its own) and the consumer stamp each frame with `time.time()` (one
-clock for both processes of a host) at: send start, slot taken, Zenoh put returned (producer),
-Zenoh callback entered, queued for the node, and the node's thread holding the message
-(consumer). Medians and p99 of each step, from `python -m bench.hop_profile [--messages N]
-[--loan] [--direct]` (`--loan`: the producer fills a loaned slot, so no slot is taken in
-`send`; `--direct`: the consumer's thread reads Zenoh's FIFO, so there is no callback to time).
+clock for both processes of a host) at: send start, slot taken, doorbell rung, Zenoh put
+returned (producer), Zenoh callback entered, queued for the node, and the node's thread holding
+the message (consumer). Medians and p99 of each step, from `python -m bench.hop_profile
+[--messages N] [--loan] [--direct]` (`--loan`: the producer fills a loaned slot, so no slot is
+taken in `send`; `--direct`: the consumer's thread waits in its doorbell, `runtime.doorbell`,
+so there is no callback to time and, once rung, no Zenoh put).
 
 The timers are wrappers put around the runtime's methods here, in this bench only.
 """
@@ -29,7 +30,7 @@ from rvdslam.runtime.screen import ANY
 
 PRODUCER = r"""
 import json, os, sys, time, numpy as np
-from rvdslam.runtime import bus, shm
+from rvdslam.runtime import bus, doorbell, shm
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, loan = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4] == "1"
@@ -45,6 +46,7 @@ def wrap(cls, name, label):
 wrap(shm.SlotWriter, "_take", "taken")
 wrap(shm._Ring, "write", "written")
 wrap(Outlet, "_put", "put")
+wrap(doorbell.Ringers, "ring", "rung")
 s = open_session([], [endpoint])
 out = Outlet(s, key)
 while not (out.matched() and out.slots and out.slots._readers):
@@ -75,6 +77,7 @@ s.close()
 STEPS = (
     ("send", "taken", "producer: send start -> slot taken (copy only)"),
     ("send", "written", "producer: send start -> arrays in the slot"),
+    ("written", "rung", "producer: in the slot -> doorbell rung"),
     ("written", "put", "producer: in the slot -> Zenoh put returned"),
     ("send", "callback", "send start -> consumer callback entered"),
     ("put", "callback", "put returned -> callback entered"),
@@ -136,7 +139,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--messages", type=int, default=300)
     ap.add_argument("--loan", action="store_true", help="the producer fills a loaned slot")
-    ap.add_argument("--direct", action="store_true", help="the consumer reads Zenoh's FIFO")
+    ap.add_argument("--direct", action="store_true", help="the consumer waits in its doorbell")
     args = ap.parse_args()
     if not shm.available():
         sys.exit("no /dev/shm on this host")

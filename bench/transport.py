@@ -3,8 +3,10 @@ across processes, against dora-rs on the same frames in the same run (`bench/dor
 and the runtime's overhead against calling the same nodes in a plain loop.
 
 Across processes rvdslam's frames travel in shared memory (`runtime.shm`), the source filling
-a slot it was lent (`Outlet.loan`, no copy on send) and the consumer's thread reading Zenoh's
-FIFO (a direct inlet). In the same run: the runtime with its consumer's Zenoh callback handing
+a slot it was lent (`Outlet.loan`, no copy on send) and its thread ringing the consumer's
+doorbell with the descriptor, where the consumer's thread waits (a direct inlet,
+`runtime.doorbell`). In the same run: the runtime with the descriptor through Zenoh's FIFO
+instead (`zenoh`: no doorbell), with its consumer's Zenoh callback handing
 each frame over (`callback`), with `send` copying the frame into a slot (`copy`), with shared
 memory left out (`bytes`: the whole payload through Zenoh), and raw Zenoh: a bytes put of the
 same frame, its callback copying the payload out (zenoh-python has no buffer view), no codec,
@@ -51,8 +53,9 @@ import json, resource, sys, time, numpy as np, zenoh
 from rvdslam.runtime.bus import Outlet, open_session
 from rvdslam.nodes.lib.messages import RGBDFrame
 endpoint, key, n, period = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
-# rvdslam (the source fills a loaned slot) | callback (the same, the consumer's Zenoh callback
-# hands it to its thread) | copy (send copies the frame into a slot) | bytes (no slots) | raw
+# rvdslam (the source fills a loaned slot) | zenoh (the same, no doorbell) | callback (the
+# same, the consumer's Zenoh callback hands it to its thread) | copy (send copies the frame
+# into a slot) | bytes (no slots) | raw
 payload = sys.argv[5]
 s = open_session([], [endpoint], slots=payload != "bytes")
 out = Outlet(s, key)
@@ -69,7 +72,7 @@ threads = thread_counts()
 for i in range(n):
     if payload == "raw":
         pub.put(raw, attachment=json.dumps([i, time.time()]).encode())
-    elif payload in ("rvdslam", "callback"):  # as a camera driver: the frame made in the loan
+    elif payload in ("rvdslam", "zenoh", "callback"):  # as a camera driver: made in the loan
         a = out.loan(depth=((424, 512), np.uint16), color=((424, 512, 3), np.uint8))
         a["depth"][:], a["color"][:] = 1, 1
         out.send(RGBDFrame(seq=i, depth=a.pop("depth"), color=a.pop("color")), time.time())
@@ -142,7 +145,8 @@ def hop(
     cross_process: bool, n: int, period: float, delay: float = 0.0, payload: str = "rvdslam"
 ) -> dict:
     """`n` frames at `period` s to a consumer that sleeps `delay` s per frame (lossless);
-    across processes `payload` "rvdslam" has the source fill loaned slots ("callback": and the
+    across processes `payload` "rvdslam" has the source fill loaned slots ("zenoh": and the
+    descriptors go through Zenoh's FIFO, not the consumer's doorbell; "callback": and the
     consumer's Zenoh callback hand them to its thread, not a direct inlet), "copy" has `send`
     copy the frame into a slot, "raw" is bare Zenoh instead of the runtime's outlet/inlet,
     "bytes" the runtime without its shared-memory slots."""
@@ -226,8 +230,8 @@ def consume(argv: list[str]) -> None:
     if payload == "raw":
         sub, done, lat, seqs = raw_receive(session, key)
     else:  # as the executor makes the only input of a node fed from another process
-        direct = payload != "callback"
-        inlet = Inlet(session, key, "lossless", 4, group.wake, direct=direct)
+        direct, bell = payload != "callback", payload != "zenoh"
+        inlet = Inlet(session, key, "lossless", 4, group.wake, direct=direct, doorbell=bell)
         inlet.screen.expect(ANY)  # the publisher is a bare script, not a run's process
         group.inlets["frames"] = inlet
     cpu, switches = time.process_time(), resource.getrusage(resource.RUSAGE_SELF).ru_nvcsw
@@ -280,9 +284,10 @@ def _lost_and_disorder(seqs: list[int], n: int) -> tuple[int, int]:
     return n - len(set(seqs)), back
 
 
-PATHS = ("rvdslam", "callback", "copy", "bytes", "raw", "dora")
+PATHS = ("rvdslam", "zenoh", "callback", "copy", "bytes", "raw", "dora")
 LABELS = {
     "rvdslam": "rvdslam",
+    "zenoh": "  rvdslam, no doorbell (Zenoh's FIFO)",
     "callback": "  rvdslam, callback + hand-off",
     "copy": "  rvdslam, send copies into a slot",
     "bytes": "  rvdslam without shm slots (bytes)",
@@ -361,6 +366,8 @@ def _report_paced(runs: dict[str, list[dict]]) -> None:
         ahead = sum(x < y for x, y in zip(per[s]["rvdslam"], per[s]["dora"], strict=True))
         figure(f"{names[s]}, median of rounds", a, "ms", b / a, "dora-rs", goals[s])
         figure(f"  {s}: rounds rvdslam ahead of dora-rs", ahead, f"of {rounds}")
+        rung = sum(x < y for x, y in zip(per[s]["rvdslam"], per[s]["zenoh"], strict=True))
+        figure(f"  {s}: rounds the doorbell ahead of Zenoh's FIFO", rung, f"of {rounds}")
         for p in PATHS[1:]:
             figure(f"{LABELS[p]}, {s}, median of rounds", float(np.median(per[s][p])), "ms")
         pooled = {p: [x for r in runs[p] for x in r["lat"]] for p in ("rvdslam", "dora")}
@@ -371,7 +378,7 @@ def _report_paced(runs: dict[str, list[dict]]) -> None:
     in_slots = sum(r["in_slots"] for r in runs["rvdslam"])
     frames = sum(r["frames"] for r in runs["rvdslam"])
     figure("  rvdslam: 30 Hz frames that went in shm slots", in_slots, f"of {frames}")
-    for p in ("rvdslam", "callback", "raw"):
+    for p in ("rvdslam", "zenoh", "callback", "raw"):
         # threads that went to sleep and were woken: on an idle machine each costs a wake-up
         wakeups = float(np.mean([r["wakeups"] for r in runs[p]]))
         figure(f"  voluntary context switches per 30 Hz frame, {p}", wakeups, "")

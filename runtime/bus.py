@@ -7,8 +7,9 @@ through Zenoh, and those in other processes of this host find its large arrays i
 memory (`runtime.shm`: written once, read in place). Flow control is the same either way: a
 *lossless* inlet has a bounded queue and its producer waits while it is full - locally in
 `deliver`, remotely because publishers use `CongestionControl.BLOCK` and the subscriber
-callback runs in Zenoh's receiving thread (`indirect=False`), and for shared memory because
-a slot is reused only once its readers released it - so back-pressure reaches across
+callback runs in Zenoh's receiving thread (`indirect=False`), for shared memory because
+a slot is reused only once its readers released it, and on a doorbell (`runtime.doorbell`)
+because at most `queue` messages are in flight on it - so back-pressure reaches across
 processes. A *realtime* inlet never
 blocks: it keeps the newest message(s) and counts each one it overwrites.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import socket
 import threading
 import time
@@ -30,11 +32,13 @@ import zenoh
 
 from rvdslam.runtime.backlog import Backlog
 from rvdslam.runtime.codec import NONE, Compression, encode_control, layout
+from rvdslam.runtime.doorbell import Doorbell, Ringers
 from rvdslam.runtime.messages import Message
-from rvdslam.runtime.screen import EOS, Screen, Taken, says_end, source_of
+from rvdslam.runtime.screen import ANY, EOS, Screen, Taken, says_end, source_of
 from rvdslam.runtime.shm import SlotReader, SlotWriter
 from rvdslam.runtime.shm import available as shm_available
 
+log = logging.getLogger("rvdslam")
 _SHM_SESSIONS: set[str] = set()  # Zenoh ids of the sessions opened with shared memory
 
 
@@ -86,6 +90,7 @@ class Delivery:
 
     msg: Message
     meta: dict[str, Any]
+    rung: bool = False  # came on a doorbell: in flight until the node takes it
 
 
 class LocalRouter:
@@ -164,6 +169,8 @@ class Outlet:
         self.sent = 0
         self.backlog: Backlog | None = None  # set for a lossless link that may go down
         self.slots = SlotWriter(session, key) if uses_shm(session) else None
+        # direct inlets of this host's other processes: their messages go on their doorbells
+        self.bells = Ringers(key, self.slots.offers) if self.slots and not realtime else None
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self._matching = bool(status.matching)
@@ -179,7 +186,7 @@ class Outlet:
             inlet.deliver(msg, meta)
         if self.backlog is not None:
             self.backlog.send(msg, meta)
-        elif self._matching:  # encode only when someone remote listens
+        elif self.matched():  # encode only when someone remote listens
             self.publish(msg, meta)
         self.sent += 1
 
@@ -191,7 +198,7 @@ class Outlet:
         """Arrays (name=(shape, dtype)) for the next message, to fill and then `send`, in a
         slot of shared memory - so the send copies nothing - when a consumer of another
         process of this host reads them there and a slot is free; else None."""
-        if self.slots is None or self.compression != NONE or not self._matching:
+        if self.slots is None or self.compression != NONE or not self.matched():
             return None
         return self.slots.loan(arrays, skip=self._local_readers())
 
@@ -208,17 +215,29 @@ class Outlet:
         if self.slots is not None:
             skip = self._local_readers()
             payload = self.slots.payload(lay, wait=not self.realtime, skip=skip)
-        self._put(payload if payload is not None else lay.joined())
+        payload = payload if payload is not None else lay.joined()
+        # not where a backlog keeps messages for another machine: they wait there, unmatched
+        bells = self.bells if self.backlog is None else None
+        new = bells is not None and bells.connect(meta["lseq"])
+        if new:  # over Zenoh first, to the new doorbell's reader too: it leaves Zenoh then
+            self._put(payload)
+        if bells:
+            bells.ring(payload)  # first: a reader woken by its doorbell is woken soonest
+        if self._matching and not new:
+            self._put(payload)
 
     def send_eos(self) -> None:
         if self.backlog is not None:  # what waited for the link goes before the end of stream
             self.backlog.drain()
         for inlet in LOCAL.inlets(self.key):
             inlet.deliver_eos(self.sent)
+        eos = encode_control(EOS, {"count": self.sent})
+        if self.bells is not None:
+            self.bells.ring(eos)
         # never dropped, even on a realtime link: without it the consumer would wait forever
         self._session.put(
             self.key,
-            encode_control(EOS, {"count": self.sent}),
+            eos,
             congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA,
             allowed_destination=zenoh.Locality.REMOTE,
@@ -226,11 +245,13 @@ class Outlet:
         )
 
     def matched(self) -> bool:
-        """Whether a consumer in another process is subscribed."""
-        return self._matching
+        """Whether a consumer in another process is subscribed or has its doorbell rung."""
+        return self._matching or bool(self.bells)
 
     def close(self) -> None:
         """Give the shared-memory ring back (it also goes when the process ends)."""
+        if self.bells is not None:
+            self.bells.close()
         if self.slots is not None:
             self.slots.close()
 
@@ -266,7 +287,10 @@ class Inlet:
     samples wait in Zenoh's own bounded FIFO, which blocks Zenoh's thread when full as the
     callback does, and the node's thread takes them from it (`wait`): no Python callback in
     Zenoh's thread and no hand-off between threads. Its session wakes that thread with an
-    empty sample of its own (`poke`) when a command or a vanished producer needs it.
+    empty sample of its own (`poke`) when a command or a vanished producer needs it. With
+    shared memory it also offers a doorbell (`runtime.doorbell`): once its producer rang it,
+    the input takes what came over Zenoh before the first message rung and leaves Zenoh; the
+    node's thread then waits in the doorbell, which the producer's thread writes to.
     """
 
     def __init__(
@@ -280,6 +304,7 @@ class Inlet:
         ends_stream: bool = True,
         accepts: type[Message] | None = None,
         direct: bool = False,
+        doorbell: bool = True,
     ) -> None:
         self.key, self.mode, self.capacity = key, mode, max(1, queue)
         self.ends_stream = ends_stream  # False: an auxiliary feed that never ends (telemetry)
@@ -303,6 +328,11 @@ class Inlet:
         self._in_recv = False  # the node's thread is blocked in Zenoh's FIFO (direct)
         self._recv_lock = threading.Lock()  # no call into the subscriber races its undeclare
         self.reader: SlotReader | None = None
+        self.bell: Doorbell | None = None
+        self.producer_pid: int | None = None  # the only process that may ring (run_info)
+        self._handed_over = False  # Zenoh brought the producer's last message before the bell
+        self._on_bell = False  # ... and the input left Zenoh: it reads the doorbell only
+        self._rung_out = 0  # the doorbell's messages that left the input (`Doorbell.consumed`)
         if self.direct and session is not None:  # its own session's pokes reach it: origin any
             # one sample in Zenoh's FIFO, the rest in the queue (`_drain`): queue + 1 held, as
             # with the callback, which holds one more while it waits for room
@@ -316,7 +346,10 @@ class Inlet:
             )
         if session is not None:
             if uses_shm(session):  # announced after subscribing: it then sees every descriptor
-                self.reader = SlotReader(session, key)
+                if self.direct and doorbell:  # False: a bench's comparison
+                    self.bell = _doorbell(key, self.capacity)
+                offer = self.bell.offer if self.bell is not None else b""
+                self.reader = SlotReader(session, key, offer)
                 self.screen.body_of = self.reader.body
             LOCAL.add(self)
 
@@ -454,6 +487,7 @@ class Inlet:
             return None
         item = self._items.popleft()
         self.stats.received += 1
+        self._taken(item)
         self._wake.notify_all()
         return item
 
@@ -466,6 +500,8 @@ class Inlet:
                 self._queue(self._due())
             if self._items or self._closed or self.eos:
                 return None if self._closed else self.pop()
+        if self._on_bell:
+            return self._from_bell()
         with self._recv_lock:
             if self._closed:
                 return None
@@ -476,25 +512,36 @@ class Inlet:
             return None
         finally:
             self._in_recv = False
-        item = self._accept(sample)
+        item = self._from_fifo(sample)
         if item is not None:
             self.stats.emitted = max(self.stats.emitted, int(item.meta.get("lseq", 0)) + 1)
             self.stats.received += 1
         self._drain()
+        if item is None and self._on_bell:  # handed over: the message is on the doorbell
+            return self.wait()
         return item
 
     def _drain(self) -> None:
         """Move what waits in Zenoh's FIFO (one sample) into the queue, up to its capacity: the
-        queue and its depth are then as with a callback, and Zenoh's thread goes on."""
+        queue and its depth are then as with a callback, and Zenoh's thread goes on (or what
+        waits in the doorbell)."""
         with self._wake, self._recv_lock:
+            if self._on_bell:
+                self._drain_bell()
+                return
             while len(self._items) < self.capacity and not self._closed:
+                if self._handed_over:
+                    self._leave_zenoh()
+                    return
                 item = self._due()
                 if item is None:
                     sample = self._sub.try_recv()
                     if sample is None:
                         return
-                    item = self._accept(sample)
+                    item = self._from_fifo(sample)
                 self._queue(item)
+            if self._handed_over:
+                self._leave_zenoh()
 
     def _queue(self, item: Delivery | None) -> None:
         """Queue a message taken by the node's thread (direct; call with `_wake` held)."""
@@ -502,9 +549,110 @@ class Inlet:
             self.stats.emitted = max(self.stats.emitted, int(item.meta.get("lseq", 0)) + 1)
             self._items.append(item)
 
+    # --- a doorbell (direct inlets with shared memory; the node's thread) ----------------
+    def _rung_from(self) -> int | None:
+        """The link sequence number the producer rings the doorbell from, once it rang."""
+        bell = self.bell
+        if bell is None:
+            return None
+        if bell.first is None:
+            refused = bell.answer(self._may_ring)
+            if self.producer_pid is not None:  # else unknown: not taken, not a forgery either
+                for pid in refused:
+                    self.screen.reject_foreign(f"process {pid} (rang the doorbell)")
+        return bell.first
+
+    def _may_ring(self, pid: int) -> bool:
+        """Whether process `pid` is the link's producer: known once it is named (a ring that
+        comes earlier waits for that, as a sample does in the screen)."""
+        self.screen.wait_named()
+        return self.screen.producer == ANY or (
+            self.producer_pid is not None and pid == self.producer_pid
+        )
+
+    def _from_fifo(self, sample: zenoh.Sample) -> Delivery | None:
+        """A sample of Zenoh's FIFO. Once the producer rang, Zenoh brings copies of what it
+        sends to the doorbell until this input leaves it: that is done at the producer's
+        first sample from the one before the doorbell's first on (Zenoh keeps a producer's
+        order), which is taken only if it is not on the doorbell."""
+        first = self._rung_from()
+        info = sample.source_info
+        sn = info.source_sn if info is not None else None
+        if (
+            first is not None
+            and isinstance(sn, int)
+            and sn >= first - 1
+            and self.screen.passes_source(source_of(sample))
+            and sample.attachment is None  # not a poke
+        ):
+            self._handed_over = True
+            if sn >= first:
+                return None
+        return self._accept(sample)
+
+    def _leave_zenoh(self) -> None:
+        """Undeclare Zenoh's FIFO (call with `_recv_lock` held): the doorbell brings the rest."""
+        sub, self._sub = self._sub, None
+        if sub is not None:  # None: `close` took it
+            with contextlib.suppress(zenoh.ZError, RuntimeError):
+                sub.undeclare()
+        self._on_bell = True
+
+    def _from_bell(self) -> Delivery | None:
+        """The next message, waiting in the doorbell for it (nothing is queued)."""
+        assert self.bell is not None
+        payload = self.bell.recv()
+        if payload is None:
+            return None
+        with self._wake:
+            item = self._rung(payload)
+            if item is not None:
+                self.stats.emitted = max(self.stats.emitted, int(item.meta.get("lseq", 0)) + 1)
+                self.stats.received += 1
+                self._taken(item)
+            self._drain_bell()
+        return item
+
+    def _rung(self, payload: bytes) -> Delivery | None:
+        """The message of a doorbell's payload, in flight until the node takes it; else what
+        the screen holds that is due now (`_due`: no longer in flight, it left the socket)."""
+        item = self._admit(self.screen.check_payload(payload, self.screen.producer))
+        if item is None:  # refused, held by the screen, or an end of stream
+            self._rung_left()
+            return self._due()
+        item.rung = True
+        return item
+
+    def _drain_bell(self) -> None:
+        """Queue what is in the doorbell now, up to the queue's capacity (call with `_wake`
+        held): the queue's depth says what waits, as with Zenoh's FIFO. What it holds stays in
+        flight until the node takes it, so the socket and the queue hold `queue` together."""
+        assert self.bell is not None
+        while len(self._items) < self.capacity and not self._closed:
+            item = self._due()
+            if item is None:
+                payload = self.bell.recv(block=False)
+                if payload is None:
+                    return
+                item = self._rung(payload)
+            self._queue(item)
+
+    def _taken(self, item: Delivery) -> None:
+        """The node took `item`: if it came on the doorbell, it is no longer in flight."""
+        if item.rung:
+            self._rung_left()
+
+    def _rung_left(self) -> None:
+        self._rung_out += 1
+        assert self.bell is not None
+        self.bell.consumed(self._rung_out)
+
     def poke(self) -> None:
         """Wake the node's thread if it is blocked in Zenoh's FIFO (direct inlets), from a
-        thread of its own: a put into a full FIFO would wait for the node."""
+        thread of its own: a put into a full FIFO would wait for the node; and in the doorbell
+        (always: a spare poke only makes its next wait return at once)."""
+        if self.bell is not None:
+            self.bell.poke()
         if self.direct and self._in_recv and not self._closed:
             self._poke_soon()
 
@@ -539,18 +687,32 @@ class Inlet:
             self._park.notify_all()
         if self._releaser is not None:  # it stops at its next sample (its `deliver` returns)
             self._releaser.join(timeout=1.0)
-        if self._sub is not None:
-            with self._recv_lock:
-                waiting = self._in_recv
-            if waiting:  # out of Zenoh's FIFO first: it cannot be undeclared under a reader
-                self._poke_soon()
-                deadline = time.monotonic() + 1.0
-                while self._in_recv and time.monotonic() < deadline:
-                    time.sleep(0.001)
+        with self._recv_lock:
+            waiting = self._in_recv
+        if waiting:  # out of Zenoh's FIFO first: it cannot be undeclared under a reader
+            self._poke_soon()
+            deadline = time.monotonic() + 1.0
+            while self._in_recv and time.monotonic() < deadline:
+                time.sleep(0.001)
+        with self._recv_lock:  # closed: the node's thread no longer touches it
+            sub, self._sub = self._sub, None
+        if sub is not None:
             with contextlib.suppress(zenoh.ZError, RuntimeError):
-                self._sub.undeclare()
+                sub.undeclare()
+        if self.bell is not None:
+            self.bell.close()
         if self.reader is not None:
             self.reader.close()
+
+
+def _doorbell(key: str, queue: int) -> Doorbell | None:
+    """A doorbell for a direct inlet, or None (then Zenoh brings everything) where this host
+    has no room for its socket."""
+    try:
+        return Doorbell(key, queue)
+    except OSError as exc:  # a temporary directory whose path is too long for a Unix socket
+        log.warning("input %s: no doorbell (%s); its messages come over Zenoh", key, exc)
+        return None
 
 
 @dataclass

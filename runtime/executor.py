@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -113,6 +114,7 @@ class Executor:
         self._resolved = graph.to_dict()
         self._fingerprint = fingerprint(self._resolved)
         self.producers: dict[str, str] = {}  # remote node -> Zenoh id of its data session
+        self.producer_pids: dict[str, int] = {}  # ... and its process, if on this host
         self._outages: dict[str, float] = {}  # node of another machine -> when it went away
 
     def _label(self, process: str | None) -> str:
@@ -135,6 +137,7 @@ class Executor:
             "data": o.listen,  # `rvdslam echo` and `hz` tap the data here
             "out_dir": str(o.out_dir),
             "zid": str(self.data.zid()),
+            "pid": os.getpid(),  # who may ring a doorbell of this host (`runtime.doorbell`)
             "fingerprint": self._fingerprint,
             "resolved": self._resolved,
         }
@@ -421,6 +424,8 @@ class Executor:
             for node in peer.get("nodes") or []:
                 if node in self.remote:
                     self.producers[node] = str(peer.get("zid"))
+                    if isinstance(peer.get("pid"), int):
+                        self.producer_pids[node] = peer["pid"]
             if (
                 self.opts.process is None
                 and peer.get("process") is None
@@ -464,6 +469,7 @@ class Executor:
                     self._fail(f"node {node!r} is up but its process did not say who it is")
                     return False
                 if node in self.remote:
+                    inlet.producer_pid = self.producer_pids.get(node)
                     inlet.screen.expect(self.producers[node])
         return True
 

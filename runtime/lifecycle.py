@@ -368,6 +368,8 @@ class NodeRunner:
                     if inlet.reader is not None
                     else {}
                 ),
+                # messages that came on its doorbell (`runtime.doorbell`), not over Zenoh
+                **({"doorbell": inlet.bell.taken} if inlet.bell is not None else {}),
             }
             for port, inlet in self.inlets.inlets.items()
         }

@@ -100,18 +100,26 @@ class Screen:
         """Whether `expect` was called: `check` then never waits."""
         return self._known.is_set()
 
+    def wait_named(self) -> bool:
+        """Wait for `expect`, as `check` does (a doorbell's caller: `runtime.doorbell`)."""
+        return self._known.wait(PRODUCER_WAIT_S)
+
     def passes_source(self, source: str | None) -> bool:
         """Whether a sample from session `source` comes from the link's producer (once named)."""
         return self.producer == ANY or (self.producer is not None and source == self.producer)
 
     def check(self, sample: zenoh.Sample) -> Taken | None:
         """(message, header) of a sample to take now (message None: end of stream), or None
-        (refused, or held: take what is `due` next).
+        (refused, or held: take what is `due` next)."""
+        return self.check_payload(sample.payload.to_bytes(), source_of(sample))
+
+    def check_payload(self, payload: bytes, source: str | None) -> Taken | None:
+        """`check` of a payload from session `source` (a doorbell's: `runtime.doorbell`).
 
         Everything is checked on the header before the message is built, so a sample that is
         refused never maps or copies the arrays it names (shared memory: `runtime.shm`)."""
         try:
-            header, body = parse(sample.payload.to_bytes())
+            header, body = parse(payload)
             cls = None if header.get("type") is None else message_class(header)
         except Exception as exc:  # whatever a payload does, it must not reach Zenoh's thread
             self._reject("undecodable", str(exc))
@@ -123,7 +131,6 @@ class Screen:
             self._reject("type", f"a {cls.__name__}, not a {self.accepts.__name__}")
             return None
         self._known.wait(PRODUCER_WAIT_S)
-        source = source_of(sample)
         if not self.passes_source(source):
             self.reject_foreign(source)
             return None

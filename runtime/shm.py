@@ -62,6 +62,7 @@ MIN_SLOTS, MAX_SLOTS = 8, 64
 SLOT_WAIT_S = 1.0  # a lossless producer waits this long for a slot, then sends bytes
 _POLL_S = 0.0005
 _CELLS = 2 * MAX_SLOTS + 1  # released[slot], received[slot], newest received
+_OFFER = struct.Struct("<I")  # after the cells: the length of what the reader offers, then it
 
 
 def available() -> bool:
@@ -134,13 +135,14 @@ def sweep_stale() -> list[str]:
     with contextlib.suppress(OSError):
         for entry in os.scandir(SHM_DIR):
             m = _NAME.match(entry.name)
-            if m and not _alive(int(m.group(1))):
+            if m and not alive(int(m.group(1))):
                 unlink(entry.name)
                 gone.append(entry.name)
     return gone
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """Whether process `pid` still runs."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -172,6 +174,7 @@ class _Cells:
     name: str
     mm: mmap.mmap
     cells: np.ndarray
+    offer: bytes = b""  # what the reader offers besides (`runtime.doorbell`)
     alive: bool = True
 
     def done_with(self, slot: int, stamp: int) -> bool:
@@ -328,7 +331,12 @@ class SlotWriter:
             return
         cells = np.frombuffer(mm, np.int64, count=_CELLS)
         with self._lock:
-            self._readers[name] = _Cells(name, mm, cells)
+            self._readers[name] = _Cells(name, mm, cells, _offer_in(mm))
+
+    def offers(self) -> dict[str, bytes]:
+        """What each reader still here offers besides its cells, by name."""
+        with self._lock:
+            return {n: c.offer for n, c in self._readers.items() if c.offer}
 
     def _holders(self, skip: frozenset[str]) -> list[_Cells]:
         with self._lock:
@@ -417,6 +425,16 @@ class SlotWriter:
         self._ring, self._retired = None, []
 
 
+def _offer_in(mm: mmap.mmap) -> bytes:
+    """The offer after a reader's cells, b"" if there is none or it does not fit."""
+    at = _CELLS * 8
+    if len(mm) < at + _OFFER.size:
+        return b""
+    (n,) = _OFFER.unpack_from(mm, at)
+    end = at + _OFFER.size + n
+    return bytes(mm[at + _OFFER.size : end]) if end <= len(mm) else b""
+
+
 # --- the consumer's side ----------------------------------------------------------------
 @dataclass
 class _Mapped:
@@ -480,12 +498,19 @@ def copy_body(desc: Any) -> np.ndarray:
 
 
 class SlotReader:
-    """The shared-memory side of one input: its release cells and the rings it mapped."""
+    """The shared-memory side of one input: its release cells and the rings it mapped.
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
+    `offer`: bytes for the producer besides the cells (a doorbell, `runtime.doorbell`), read
+    by it with them when it sees the announcement."""
+
+    def __init__(self, session: zenoh.Session, key: str, offer: bytes = b"") -> None:
         self.name, self._mm = _create(PAGE)
         self._cells = np.frombuffer(self._mm, np.int64, count=_CELLS)
         self._cells[:] = -1
+        if _CELLS * 8 + _OFFER.size + len(offer) > PAGE:
+            raise ValueError(f"a reader's offer of {len(offer)} bytes does not fit its page")
+        _OFFER.pack_into(self._mm, _CELLS * 8, len(offer))
+        self._mm[_CELLS * 8 + _OFFER.size : _CELLS * 8 + _OFFER.size + len(offer)] = offer
         self._lock = threading.Lock()
         self._rings: dict[str, _Mapped] = {}
         self.held = 0

@@ -47,6 +47,9 @@ def test_lossless_delivers_everything_in_order_with_bounded_memory(
     assert s["nodes"]["cam"]["out"] == FRAMES
     if split:  # the frames travelled in shared memory, most of them read in place
         assert link["shm_in_place"] > FRAMES // 2, link
+        # the producer's thread rang the sink's doorbell with all of them and the end of stream
+        # (its source starts once it saw the sink's node token, declared after its doorbell's)
+        assert link["doorbell"] == FRAMES + 1, link
     # ~2 GB streamed: the producer's memory must not follow (queues are bounded)
     producer = s["processes"]["main"]
     growth = producer["rss_peak_mb"] - producer["rss_start_mb"]

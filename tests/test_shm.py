@@ -290,7 +290,7 @@ def test_shared_memory_false_sends_bytes_between_processes(tmp_path: Path) -> No
     res = rvdslam("run", str(g), "--out", str(out), "--quiet")
     assert res.returncode == 0, res.stderr
     link = read_summary(out)["nodes"]["sink"]["links"]["frames"]
-    assert link["received"] == 60 and "shm_in_place" not in link
+    assert link["received"] == 60 and "shm_in_place" not in link and "doorbell" not in link
     bad = write_graph(tmp_path, "shared_memory: maybe\n" + _graph(60, 30.0), "bad.yaml")
     res = rvdslam("check", str(bad))
     assert res.returncode == 2 and "shared_memory" in res.stderr + res.stdout
