@@ -247,8 +247,8 @@ def test_the_model_carries_key_frames_that_observe_no_rotation() -> None:
     assert np.allclose(model.twist, eta, atol=1e-6)
     misled = motion_prior.fit(poses_of(graph), stamps, ~free, segments, 6, 5, edges, None)
     assert misled is not None and not np.allclose(misled.twist, eta, atol=1e-3)
-    axis = eta[3:] / np.linalg.norm(eta[3:])
-    assert np.allclose(model.summary()["axis_camera"], axis, atol=1e-4)
+    axis = -eta[3:] / np.linalg.norm(eta[3:])  # the target spins the other way round
+    assert np.allclose(model.summary()["spin_axis_camera"], axis, atol=1e-4)
     assert motion_prior.weight(model, free, 1.0, 1.0) == 1.0  # whatever the misfit
     assert motion_prior.inferred(free, stamps, model) == [
         {"keyframes": KEYS // 2 + 1, "from_s": 0.0, "to_s": 12.0, "from_deg": 0.0, "to_deg": 120.0}

@@ -7,7 +7,9 @@ pose of any two key frames is T_i^-1 T_j = exp((t_j - t_i) eta), whatever the ke
 poses. Once the loops are closed and the graph refined, `fit` starts eta from the steps between
 key frames whose own clouds constrain all six directions (a per-component median of their
 per-second twists: robust to a wrong step) and takes it to the twist that best explains every
-edge of the graph in that edge's own information (robust least squares): the loops, a
+edge of the graph in that edge's own information (robust least squares; where some key frames
+observe no rotation, only the edges within `gate_deg` of that start, since there the refined
+pairs can be wrong by far more than the graph's noise - the sphere's): the loops, a
 revolution long, pin the rate, and the clouds' strong directions the axis, while the errors
 the graph's poses carry in their weak directions (the stage's roll) do not enter. It measures
 how well one twist explains the run: the median rotation by which the graph's relative poses
@@ -68,8 +70,12 @@ class Fit:
         w = self.twist[3:]
         return {
             "rate_deg_s": round(float(np.degrees(np.linalg.norm(w))), 4),
-            # the spin axis as the station-keeping camera sees it (its frame, a constant)
-            "axis_camera": [round(float(a), 4) for a in w / max(float(np.linalg.norm(w)), 1e-12)],
+            # the target's spin axis in the station-keeping camera's frame (a constant): the
+            # camera turns about it the other way round the target, so its body twist's
+            # rotation is minus the spin (checked on the main job's ground truth)
+            "spin_axis_camera": [
+                round(float(a), 4) for a in -w / max(float(np.linalg.norm(w)), 1e-12)
+            ],
             "steps": self.steps,
             "pairs": self.pairs,
             "misfit_deg": round(self.misfit_deg, 4),
@@ -108,8 +114,8 @@ def fit(
     started from the steps between consecutive key frames that are both `good` (their clouds
     constrain every direction) and in one `segments` stretch (None with fewer than
     `min_steps` of them), then fitted to those of the graph's `edges` whose relative pose the
-    start predicts to within `gate_deg` (None: every edge; `fit_edges`). The misfit is measured on every such
-    pair up to `span` key frames apart.
+    start predicts to within `gate_deg` (None: every edge; `fit_edges`). The misfit is
+    measured on every such pair up to `span` key frames apart.
 
     Fitted to the edges rather than the poses' steps alone (replays of the 10 deg/s study's
     model-tracker runs, rate against the true 10 deg/s): upper_stage 10.023 -> 10.0001 deg/s,

@@ -727,7 +727,8 @@ class PoseGraph(Processor):
 
     def _motion_prior(self) -> dict[str, Any] | None:
         """Fit one constant twist to the refined graph (`motion_prior.fit`: started from the
-        key frames whose own clouds constrain every direction, fitted to every edge), add
+        key frames whose own clouds constrain every direction, fitted to every edge, or to those
+        within `prior_fit_gate_deg` of that start where some key frames are free), add
         edges carrying its relative poses between key frames up to `prior_span` apart in the
         directions their clouds leave weak (below `prior_claim_ratio`), weighted by the fit
         (`prior_weight` times `motion_prior.weight`: none beyond `prior_max_misfit_deg`, full
