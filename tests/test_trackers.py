@@ -477,6 +477,22 @@ def test_smoothed_normals_separate_a_sphere_from_a_well_constrained_body() -> No
     assert ratios["geo"][0] > 1e-2
 
 
+def test_a_bare_sphere_observes_no_rotation_where_a_flat_face_does() -> None:
+    """Both leave three directions free, but only the sphere's span every rotation: the
+    motion prior's test of a key frame that observes no rotation (`observes_rotation`)."""
+    f = Scenario(target="sphere", background=False, spin_rate_dps=10.0).frame(100)
+    z = f.depth_m()
+    sphere = degeneracy.analyse(
+        degeneracy.surface_information(z, f.K, 4), *degeneracy.view_extent(z, f.K, 4), 1.5e-2
+    )
+    wall = np.where(z > 0, 2.0, 0.0)  # a flat face seen head-on, where the sphere is
+    face = degeneracy.analyse(
+        degeneracy.surface_information(wall, f.K, 4), *degeneracy.view_extent(wall, f.K, 4), 1.5e-2
+    )
+    assert np.count_nonzero(~sphere.constrained) == 3 and not sphere.observes_rotation(0.5)
+    assert np.count_nonzero(~face.constrained) == 3 and face.observes_rotation(0.5)
+
+
 def test_motion_model_carries_the_pose_through_the_degenerate_view(
     stage_end_on: list[RGBDFrame],
 ) -> None:

@@ -124,6 +124,16 @@ class Constraint:
         s = np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m, self.lever_m])
         return np.linalg.solve(about_pivot(self.pivot), delta) * s
 
+    def observes_rotation(self, weakest_share: float) -> bool:
+        """Whether the constrained directions fix any rotation: False when the unconstrained
+        ones span every rotation (each turn, with some slide, is invisible: a bare sphere),
+        measured by the smallest singular value of their rotation rows, below
+        `weakest_share` (a flat face seen head-on leaves x, y and rz free: one rotation)."""
+        weak = self.vectors[3:, ~self.constrained]
+        if weak.shape[1] < 3:
+            return True
+        return float(np.linalg.svd(weak, compute_uv=False)[2]) < weakest_share
+
     def project(self, delta: np.ndarray) -> np.ndarray:
         """`delta` (x y z rx ry rz about the camera) without its unconstrained components."""
         s = np.array([1.0, 1.0, 1.0, self.lever_m, self.lever_m, self.lever_m])

@@ -752,7 +752,10 @@ class PoseGraph(Processor):
         own = [self._own_information(k) for k in kfs]
         good = np.array([not constraint(i, k.cloud, p.prior_ratio).degenerate
                          for i, k in zip(own, kfs, strict=True)])  # fmt: skip
-        free = np.array([constraint(i, k.cloud, p.prior_free_ratio).constrained.sum() <= 3
+        # free: the weak directions span every rotation (the bare sphere's 35 key frames read
+        # 0.657-0.669 as their rotation rows' smallest singular value; a flat face head-on,
+        # three weak directions too, 0)
+        free = np.array([not constraint(i, k.cloud, p.prior_free_ratio).observes_rotation(0.5)
                          for i, k in zip(own, kfs, strict=True)])  # fmt: skip
         edges = [(e.source_node_id, e.target_node_id, np.array(e.transformation),
                   np.array(e.information)) for e in self.graph.edges]  # fmt: skip

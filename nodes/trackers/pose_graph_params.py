@@ -292,9 +292,9 @@ class PoseGraphParams(Params):
         0.015,
         ge=0,
         lt=1,
-        description="motion prior: a key frame whose own cloud constrains no rotation by this "
-        "fraction of the strongest direction takes its rotation from the model whatever the "
-        "fit's misfit (reported as inferred) [1]",
+        description="motion prior: a key frame whose own cloud's directions below this "
+        "fraction of the strongest span every rotation (`Constraint.observes_rotation`) "
+        "takes its rotation from the model whatever the fit's misfit (reported as inferred) [1]",
     )
     # Replayed on the 10 deg/s study's sphere (model tracker; every edge before: no prior,
     # 1,179 mm): 1 deg 26.1 mm, 114 mm / 2.0 deg; 3 deg 39.2 mm, 162 mm / 3.6 deg
