@@ -19,12 +19,14 @@ bench's does); a refused one is counted as foreign. What arrives still passes th
 screen (type, sequence), as a Zenoh sample does.
 
 Flow: frames are `[length u32][flags u32][payload]`. At most `queue` messages are in flight,
-on the socket or drained into the input's queue and not yet taken by the node's thread (with
-the one it works on, `queue + 1` held, as with Zenoh's FIFO or a callback): the consumer
-answers each message the node took with the count that left the input (`consumed`; every
-message, not every other: at a saturated link the queue then stays full, as status shows it),
-and a producer at the bound waits in the socket for an answer (no polling), then takes the
-others there. A closed or dead peer ends the
+on the socket or drained into the input's queue and not yet taken by the node's thread: the
+consumer answers each message that left the input (taken by the node, refused or held by the
+screen, an end of stream) with the count that left (`consumed`; every message: at a saturated
+link the queue then stays full, as status shows it), and a producer at the bound waits in the
+socket for an answer (no polling), then takes the others there. A message the screen holds
+(it came ahead of a missing number) has left the socket and is credited, so the socket and the
+queue hold `queue`, the screen up to `queue` more and the node's thread one: at most
+`2 * queue + 1` of the link's messages in the consumer at once. A closed or dead peer ends the
 doorbell on both sides: the producer stops ringing it, the node's thread wakes once and then
 waits for pokes only (`poke`, `close`; the executor ends the input of a vanished producer).
 """
@@ -44,7 +46,6 @@ import struct
 import tempfile
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
@@ -54,9 +55,10 @@ log = logging.getLogger("rvdslam")
 
 _FRAME = struct.Struct("<II")  # payload length, flags
 _CREDIT = struct.Struct("<Q")  # messages the consumer has taken
-ASK, HELLO = 1, 2  # flags: answer with a credit when taken; the producer's first frame
+DATA, HELLO = 0, 1  # flags: a message of the link; the producer's first frame
 _DIR = re.compile(r"^rvdslam-bell-(\d+)-")
 HELLO_WAIT_S = 1.0  # the producer sends its hello right after connecting
+CONNECT_WAIT_S = 1.0  # a connect (and its hello) to a consumer's doorbell, then Zenoh only
 _made: set[Path] = set()
 _swept = False
 
@@ -142,7 +144,6 @@ class Doorbell:
         self._conn: socket.socket | None = None
         self.first: int | None = None  # the link sequence number it rings from, once rung
         self.taken = 0  # messages read from the socket
-        self._asks: deque[int] = deque()  # ... those after which the producer asks for credit
         self.gone = False  # the producer closed it (or died)
         self._closed = False
         self._reading = False
@@ -231,31 +232,30 @@ class Doorbell:
                 self.poke()
             return None
         self.taken += 1
-        if frame[0] & ASK:
-            self._asks.append(self.taken)
         return frame[1]
 
     def consumed(self, count: int) -> None:
         """`count` messages of the doorbell have left the input (taken by the node, refused by
-        the screen, an end of stream): answer the producer's asks up to there."""
-        answered = False
-        while self._asks and self._asks[0] <= count:
-            self._asks.popleft()
-            answered = True
-        if answered and self._conn is not None:
+        the screen, an end of stream): answer the producer with that count (its credit)."""
+        if self._conn is not None:
             with contextlib.suppress(OSError):  # it left: nothing waits for the answer
                 self._conn.sendall(_CREDIT.pack(count))
 
     def poke(self) -> None:
-        """Wake the node's thread waiting in `recv` (or have its next `recv` return at once)."""
-        with contextlib.suppress(BlockingIOError, OSError):
-            os.write(self._poke_w, b"!")
+        """Wake the node's thread waiting in `recv` (or have its next `recv` return at once);
+        nothing once closed (the executor pokes every input when a producer goes: the pipe's fd
+        number may by then name another file)."""
+        with self._lock:
+            if self._closed:
+                return
+            with contextlib.suppress(BlockingIOError, OSError):
+                os.write(self._poke_w, b"!")
 
     def close(self) -> None:
         """Leave: the producer sees the socket close and stops ringing."""
+        self.poke()
         with self._lock:
             self._closed = True
-        self.poke()
         deadline = time.monotonic() + 1.0
         while self._reading and time.monotonic() < deadline:
             time.sleep(0.001)
@@ -264,9 +264,12 @@ class Doorbell:
             with contextlib.suppress(OSError):
                 self._conn.shutdown(socket.SHUT_RDWR)
             self._conn.close()
-        for fd in (self._poke_r, self._poke_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        with self._lock:  # no poke writes to a closed fd number
+            poke_r, poke_w, self._poke_r, self._poke_w = self._poke_r, self._poke_w, -1, -1
+        for fd in (poke_r, poke_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
 
 
 class Ringer:
@@ -277,9 +280,13 @@ class Ringer:
         self.sent = self.acked = 0
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
+            # a consumer whose listen backlog is full (its node not answering) must not hold
+            # the producer: the caller then stays on Zenoh
+            self._sock.settimeout(CONNECT_WAIT_S)
             self._sock.connect(str(offer["path"]))
             hello = json.dumps({"key": key, "first": first}).encode()
             _send_frame(self._sock, HELLO, hello)
+            self._sock.settimeout(None)
         except OSError:
             self._sock.close()
             raise
@@ -289,11 +296,13 @@ class Ringer:
         the consumer left."""
         while self.sent - self.acked >= self.queue:
             self._read_credits()
-        _send_frame(self._sock, ASK, payload)
+        _send_frame(self._sock, DATA, payload)
         self.sent += 1
 
     def _read_credits(self) -> None:
-        """Wait for the consumer's answer, then take every other one already there."""
+        """Wait for the consumer's answer, then take every other one already there. No timeout:
+        a consumer that is stopped (SIGSTOP) holds the producer here for as long, which is the
+        back-pressure of a lossless link; one that died closes the socket and ends the wait."""
         credit = _read_exact(self._sock, _CREDIT.size)
         while credit is not None:
             self.acked = max(self.acked, _CREDIT.unpack(credit)[0])

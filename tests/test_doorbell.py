@@ -20,6 +20,7 @@ import pytest
 from rvdslam.nodes.lib.messages import Pose, RGBDFrame
 from rvdslam.runtime import keys, shm
 from rvdslam.runtime.bus import LOCAL, Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
+from rvdslam.runtime.doorbell import Doorbell
 from rvdslam.runtime.screen import ANY
 from tests.conftest import REPO, read_summary, spawn, write_graph
 
@@ -116,6 +117,24 @@ def test_a_poke_wakes_it_and_a_flooded_producer_waits_for_its_queue() -> None:
         con.close()
         out.close()
         producer.close()
+
+
+def test_a_poke_after_close_writes_into_no_file(tmp_path: Path) -> None:
+    """The executor pokes every input when a producer goes, closed ones too: the poke pipe's
+    fd numbers, free after `close`, may by then name another file (a summary.json)."""
+    bell = Doorbell(keys.data("bell-unit", "cam", "poses"), 4)
+    old = bell._poke_w
+    bell.close()
+    files: list = []
+    try:  # the lowest free fd numbers are taken first: the old one among the next few
+        while old not in (f.fileno() for f in files) and len(files) < 16:
+            files.append(open(tmp_path / f"reused-{len(files)}", "wb"))  # noqa: SIM115
+        assert files[-1].fileno() == old
+        bell.poke()
+    finally:
+        for f in files:
+            f.close()
+    assert all(p.read_bytes() == b"" for p in tmp_path.iterdir())
 
 
 def test_what_zenoh_brought_before_the_first_ring_arrives_in_order() -> None:
