@@ -335,7 +335,9 @@ class Inlet:
         self._rung_out = 0  # the doorbell's messages that left the input (`Doorbell.consumed`)
         if self.direct and session is not None:  # its own session's pokes reach it: origin any
             # one sample in Zenoh's FIFO, the rest in the queue (`_drain`): queue + 1 held, as
-            # with the callback, which holds one more while it waits for room
+            # with the callback, which holds one more while it waits for room (the screen may
+            # hold up to `queue` more, ahead of a missing number; on a doorbell those are
+            # credited, so there too: 2 * queue + 1 at most, `runtime.doorbell`)
             self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(1))
         elif session is not None:  # None: fed by its owner through `deliver` only
             self.screen.on_named = self._release
@@ -467,6 +469,17 @@ class Inlet:
             self._items.append(Delivery(msg, meta))
             self._wake.notify_all()
 
+    def end_forced(self) -> None:
+        """The producer vanished without its end of stream (the executor): give up the gaps
+        the screen holds messages behind, queue those in order and end, as its end of stream
+        would; the numbers that never came are counted lost (`lost`)."""
+        with self._wake:
+            self.screen.give_up()
+            while (item := self._due()) is not None:
+                self._queue(item)
+            self.eos = True
+            self._wake.notify_all()
+
     def deliver_eos(self, count: int) -> None:
         with self._wake:
             self.eos = True
@@ -544,7 +557,8 @@ class Inlet:
                 self._leave_zenoh()
 
     def _queue(self, item: Delivery | None) -> None:
-        """Queue a message taken by the node's thread (direct; call with `_wake` held)."""
+        """Queue a message taken by the node's thread (direct), or given up at a forced end
+        (`end_forced`), without waiting for room (call with `_wake` held)."""
         if item is not None:
             self.stats.emitted = max(self.stats.emitted, int(item.meta.get("lseq", 0)) + 1)
             self._items.append(item)
@@ -574,20 +588,25 @@ class Inlet:
         """A sample of Zenoh's FIFO. Once the producer rang, Zenoh brings copies of what it
         sends to the doorbell until this input leaves it: that is done at the producer's
         first sample from the one before the doorbell's first on (Zenoh keeps a producer's
-        order), which is taken only if it is not on the doorbell."""
+        order), which is taken only if it is not on the doorbell. Its number is the one its
+        header carries, once it decodes as the input's type: a stray or forged sample that
+        only claims the producer's id and a Zenoh sequence number does not end the hand-over
+        (it would lose the genuine ones still in flight); the screen then counts it."""
         first = self._rung_from()
         info = sample.source_info
         sn = info.source_sn if info is not None else None
         if (
             first is not None
             and isinstance(sn, int)
-            and sn >= first - 1
-            and self.screen.passes_source(source_of(sample))
+            and sn >= first - 1  # cheap: only these are decoded twice
             and sample.attachment is None  # not a poke
+            and self.screen.passes_source(source_of(sample))
         ):
-            self._handed_over = True
-            if sn >= first:
-                return None
+            lseq = self.screen.lseq_of(sample.payload.to_bytes())
+            if lseq is not None and lseq >= first - 1:
+                self._handed_over = True
+                if lseq >= first:
+                    return None
         return self._accept(sample)
 
     def _leave_zenoh(self) -> None:
@@ -626,7 +645,8 @@ class Inlet:
     def _drain_bell(self) -> None:
         """Queue what is in the doorbell now, up to the queue's capacity (call with `_wake`
         held): the queue's depth says what waits, as with Zenoh's FIFO. What it holds stays in
-        flight until the node takes it, so the socket and the queue hold `queue` together."""
+        flight until the node takes it, so the socket and the queue hold `queue` together (the
+        screen's held ones are no longer in flight: `runtime.doorbell`)."""
         assert self.bell is not None
         while len(self._items) < self.capacity and not self._closed:
             item = self._due()

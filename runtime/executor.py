@@ -338,12 +338,12 @@ class Executor:
         log.error(message)
 
     def _force_eos_from(self, node: str) -> None:
-        """Inputs fed by a vanished node will never see its end of stream: end them here."""
+        """Inputs fed by a vanished node will never see its end of stream: end them here,
+        after what their screens hold (`Inlet.end_forced`)."""
         for r in self.runners.values():
-            with r.inlets.wake:
-                for inlet in r.inlets.inlets.values():
-                    if inlet.key.startswith(keys.node_prefix(self.opts.run_id, node)):
-                        inlet.eos = True
+            for inlet in r.inlets.inlets.values():
+                if inlet.key.startswith(keys.node_prefix(self.opts.run_id, node)):
+                    inlet.end_forced()
             r.inlets.poke()
 
     def _spawn_children(self) -> None:

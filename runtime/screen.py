@@ -146,6 +146,29 @@ class Screen:
             self._last_seq = seq
             return self._built(header, body)
 
+    def lseq_of(self, payload: bytes) -> int | None:
+        """The link sequence number of a payload that decodes as a message of the input's
+        type, else None; nothing is counted (the caller screens it then, `check`)."""
+        try:
+            header, _ = parse(payload)
+            cls = None if header.get("type") is None else message_class(header)
+        except Exception:  # as in `check_payload`: whatever a payload does
+            return None
+        if cls is None or (self.accepts is not None and not issubclass(cls, self.accepts)):
+            return None
+        meta = header.get("meta")
+        seq = meta.get("lseq") if isinstance(meta, dict) else None
+        return seq if isinstance(seq, int) else None
+
+    def give_up(self) -> None:
+        """The producer vanished without its end of stream: end the stream behind what is held,
+        as a count-less end would, so `due` takes those in order (the numbers missing before
+        them counted lost) and then the end."""
+        with self._lock:
+            if self._end is None:
+                self._end = max(self._held, default=self._last_seq) + 1
+                self._held_end = {"control": EOS, "meta": {}}
+
     def due(self) -> Taken | None:
         """The next held message to take now, in order, or the end of stream held behind them;
         None while the held wait for a missing number. Call after `check` until None."""

@@ -385,3 +385,24 @@ def test_the_end_of_stream_takes_what_is_held_and_refuses_numbers_never_sent(
         assert (s.received, s.emitted, link.inlet.lost) == (2, 3, 1) and not link.held()
     finally:
         link.close()
+
+
+@pytest.mark.parametrize("direct", [False, True], ids=["callback", "direct"])
+def test_a_forced_end_of_stream_takes_what_is_held(direct: bool) -> None:
+    """A producer that vanishes (the executor ends its inputs: `Inlet.end_forced`) leaves what
+    the screen held behind a missing number: it is taken in order and the gap counted lost,
+    as at a real end of stream, not dropped uncounted."""
+    link = _OrderedLink(direct, queue=4)
+    try:
+        link.send(0, 2, 3)  # 1 died, and then the producer
+        _wait(lambda: link.held() == [2, 3], "two held")
+        assert link.taken == [0]
+        link.inlet.end_forced()
+        link.group.poke()
+        link._consumer.join(timeout=30.0)
+        assert not link._consumer.is_alive(), f"no end of stream after {link.taken}"
+        assert link.taken == [0, 2, 3] and link.inlet.screen.total == 0 and not link.held()
+        s = link.inlet.stats
+        assert (s.received, s.emitted, link.inlet.lost) == (3, 4, 1)
+    finally:
+        link.close()
