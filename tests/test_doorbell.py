@@ -16,11 +16,13 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+import zenoh
 
 from rvdslam.nodes.lib.messages import Pose, RGBDFrame
 from rvdslam.runtime import keys, shm
 from rvdslam.runtime.bus import LOCAL, Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
-from rvdslam.runtime.doorbell import Doorbell
+from rvdslam.runtime.codec import encode
+from rvdslam.runtime.doorbell import Doorbell, Ringer
 from rvdslam.runtime.screen import ANY
 from tests.conftest import REPO, read_summary, spawn, write_graph
 
@@ -160,6 +162,40 @@ def test_what_zenoh_brought_before_the_first_ring_arrives_in_order() -> None:
     finally:
         con.close()
         out.close()
+        producer.close()
+
+
+def test_a_forged_sample_does_not_end_the_hand_over_early() -> None:
+    """Rung from 6, the input leaves Zenoh at the producer's 5: an undecodable sample that only
+    claims the producer's id and Zenoh sequence number 5 must not make it leave before the
+    genuine 5 (in flight on Zenoh, it would be lost)."""
+    con = _Consumer(queue=4)
+    producer, forger = open_session([], [con.ep]), open_session([], [con.ep])
+    out = Outlet(producer, con.key)
+    forged = forger.declare_publisher(con.key)
+    ringer = None
+    try:
+        _until(lambda: out.matched() and out.slots and out.slots.offers())
+        _until(lambda: forged.matching_status.matching)
+        (offer,) = out.slots.offers().values()
+        out.bells._tried |= set(out.slots.offers())  # the outlet never rings: the test does
+        for i in range(5):
+            out.send(Pose(seq=i), time.time())
+        assert [con.take() for _ in range(5)] == [0, 1, 2, 3, 4]
+        ringer = Ringer(json.loads(offer), con.key, 6)
+        forged.put(b"not a message", source_info=zenoh.SourceInfo(out._id, 5))
+        assert con.take() is None and con.inlet.screen.rejected == {"undecodable": 1}
+        assert not con.inlet._on_bell
+        out.send(Pose(seq=5), time.time())  # over Zenoh: the one before the doorbell's first
+        assert con.take() == 5 and con.inlet._on_bell
+        ringer.send(encode(Pose(seq=6), {"lseq": 6, "cap": None, "sent": time.time()}))
+        assert con.take() == 6 and con.inlet.lost == 0
+    finally:
+        if ringer is not None:
+            ringer.close()
+        con.close()
+        out.close()
+        forger.close()
         producer.close()
 
 
