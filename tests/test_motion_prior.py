@@ -14,6 +14,8 @@ graph's edges in their own information must still find the true twist.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import open3d as o3d
 
@@ -57,18 +59,31 @@ def chained_graph(
     about the camera's x instead, as the weak direction turns with the view), nodes chained
     from them."""
     rng = np.random.default_rng(seed)
+
+    def noisy(k: int) -> tuple[np.ndarray, np.ndarray] | None:
+        if k < noisy_from:
+            return None
+        axis = 0 if turning and k % 2 else 2  # rx or rz (Open3D order)
+        noise = np.zeros(6)
+        noise[3 + axis] = np.radians(rng.normal(roll_deg, 0.5))
+        return noise, np.where(np.arange(6) == axis, 1e-5, 1.0)
+
+    return chained(truth, noisy)
+
+
+def chained(
+    truth: list[np.ndarray], noisy: Callable[[int], tuple[np.ndarray, np.ndarray] | None]
+) -> registration.PoseGraph:
+    """Odometry edges of `truth`'s steps, step k turned by `noisy(k)`'s twist with its
+    information scaled by its factors (None: exact and strong), nodes chained from them."""
     graph = registration.PoseGraph()
     graph.nodes.append(registration.PoseGraphNode(truth[0]))
     T = truth[0]
     for k in range(KEYS - 1):
-        step = se3.inv(truth[k]) @ truth[k + 1]
-        info = STRONG
-        if k >= noisy_from:
-            axis = 0 if turning and k % 2 else 2  # rx or rz (Open3D order)
-            noise = np.zeros(6)
-            noise[3 + axis] = np.radians(rng.normal(roll_deg, 0.5))
-            step = step @ se3.exp(noise)
-            info = STRONG * np.where(np.arange(6) == axis, 1e-5, 1.0)
+        step, info = se3.inv(truth[k]) @ truth[k + 1], STRONG
+        off = noisy(k)
+        if off is not None:
+            step, info = step @ se3.exp(off[0]), STRONG * off[1]
         T = T @ step
         graph.nodes.append(registration.PoseGraphNode(T))
         graph.edges.append(registration.PoseGraphEdge(k + 1, k, step, np.diag(info), False))
@@ -209,19 +224,14 @@ def sphere_graph(truth: list[np.ndarray], seed: int) -> registration.PoseGraph:
     the strong one there, as on the bare sphere) and turns 1 deg off a step about each axis;
     a second half exact."""
     rng = np.random.default_rng(seed)
-    graph = registration.PoseGraph()
-    graph.nodes.append(registration.PoseGraphNode(truth[0]))
-    T = truth[0]
-    for k in range(KEYS - 1):
-        step = se3.inv(truth[k]) @ truth[k + 1]
-        info = STRONG
-        if k < KEYS // 2:
-            step = step @ se3.exp(np.concatenate([np.zeros(3), np.radians(rng.normal(0, 1, 3))]))
-            info = STRONG * np.array([1e-9, 1e-9, 1e-9, 1, 1, 1])
-        T = T @ step
-        graph.nodes.append(registration.PoseGraphNode(T))
-        graph.edges.append(registration.PoseGraphEdge(k + 1, k, step, np.diag(info), False))
-    return graph
+
+    def noisy(k: int) -> tuple[np.ndarray, np.ndarray] | None:
+        if k >= KEYS // 2:
+            return None
+        turn = np.concatenate([np.zeros(3), np.radians(rng.normal(0, 1, 3))])
+        return turn, np.array([1e-9, 1e-9, 1e-9, 1, 1, 1])
+
+    return chained(truth, noisy)
 
 
 def wrong_pairs(truth: list[np.ndarray]) -> list[motion_prior.Edge]:
