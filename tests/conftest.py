@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -64,3 +65,11 @@ def redkitchen() -> Path:
     if not REDKITCHEN.exists():
         pytest.skip(f"real data not found at {REDKITCHEN}")
     return REDKITCHEN
+
+
+def wait_until(predicate: Any, timeout: float = 20.0) -> None:
+    """Poll `predicate` until it holds; fail the test after `timeout` seconds."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)

@@ -24,7 +24,7 @@ from rvdslam.runtime.bus import LOCAL, Inlet, InletGroup, Outlet, free_tcp_endpo
 from rvdslam.runtime.codec import encode
 from rvdslam.runtime.doorbell import Doorbell, Ringer
 from rvdslam.runtime.screen import ANY
-from tests.conftest import REPO, read_summary, spawn, write_graph
+from tests.conftest import REPO, read_summary, spawn, wait_until, write_graph
 
 pytestmark = pytest.mark.skipif(not shm.available(), reason="no /dev/shm on this host")
 
@@ -71,27 +71,20 @@ class _Consumer:
         self.session.close()
 
 
-def _until(predicate, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)
-
-
 def test_a_poke_wakes_it_and_a_flooded_producer_waits_for_its_queue() -> None:
     con = _Consumer(queue=2)
     producer = open_session([], [con.ep])
     out = Outlet(producer, con.key)
     flooded = threading.Event()
     try:
-        _until(lambda: out.matched() and out.slots and out.slots.offers())
+        wait_until(lambda: out.matched() and out.slots and out.slots.offers())
         out.send(Pose(seq=0), time.time())
         assert con.take() == 0
         assert con.inlet._on_bell and con.inlet.bell.taken == 1
-        _until(lambda: not out._matching)  # it left Zenoh: nothing is put for it any more
+        wait_until(lambda: not out._matching)  # it left Zenoh: nothing is put for it any more
         waiter = threading.Thread(target=con.take, daemon=True)
         waiter.start()
-        _until(lambda: con.inlet.bell._reading)  # the node's thread waits in the doorbell
+        wait_until(lambda: con.inlet.bell._reading)  # the node's thread waits in the doorbell
         con.group.poke()  # a command for the node: it wakes with no message
         waiter.join(10)
         assert not waiter.is_alive() and con.inlet.screen.total == 0
@@ -112,7 +105,7 @@ def test_a_poke_wakes_it_and_a_flooded_producer_waits_for_its_queue() -> None:
         # in flight - in the socket or drained into the queue, not yet the node's - its queue
         assert ringer.sent - con.inlet.stats.received == 2 and con.inlet.depth >= 1
         assert [con.take() for _ in range(3)] == [2, 3, 4]  # in order
-        _until(lambda: out.sent > stalled)  # taking some lets it go on
+        wait_until(lambda: out.sent > stalled)  # taking some lets it go on
         con.inlet.close()  # the consumer stops: its producer must go on
         assert flooded.wait(20)
     finally:
@@ -145,7 +138,7 @@ def test_what_zenoh_brought_before_the_first_ring_arrives_in_order() -> None:
     out = Outlet(producer, con.key)
     n, early = 40, 5
     try:
-        _until(lambda: out.matched() and out.slots and out.slots.offers())
+        wait_until(lambda: out.matched() and out.slots and out.slots.offers())
         taker, seen = con.take_all_in_background()
         out.bells._tried |= set(out.slots.offers())  # not rung yet: over Zenoh only
         for i in range(early):
@@ -175,8 +168,8 @@ def test_a_forged_sample_does_not_end_the_hand_over_early() -> None:
     forged = forger.declare_publisher(con.key)
     ringer = None
     try:
-        _until(lambda: out.matched() and out.slots and out.slots.offers())
-        _until(lambda: forged.matching_status.matching)
+        wait_until(lambda: out.matched() and out.slots and out.slots.offers())
+        wait_until(lambda: forged.matching_status.matching)
         (offer,) = out.slots.offers().values()
         out.bells._tried |= set(out.slots.offers())  # the outlet never rings: the test does
         for i in range(5):
@@ -208,7 +201,7 @@ def test_frames_too_large_for_the_socket_buffer_arrive_whole(
     out = Outlet(producer, con.key)
     n = 20
     try:
-        _until(lambda: out.matched() and out.slots and out.slots.offers())
+        wait_until(lambda: out.matched() and out.slots and out.slots.offers())
         got: list[RGBDFrame] = []
 
         def take() -> None:
@@ -307,7 +300,7 @@ def test_only_the_links_producer_process_may_ring() -> None:
     out = Outlet(producer, con.key)
     try:
         assert foreign.stdout.readline().strip() == "rang"  # first in the queue
-        _until(lambda: out.matched() and out.slots and out.slots.offers())
+        wait_until(lambda: out.matched() and out.slots and out.slots.offers())
         taker, seen = con.take_all_in_background()
         for i in range(10):
             out.send(Pose(seq=i), time.time())

@@ -14,7 +14,7 @@ from rvdslam.nodes.lib.messages import Pose
 from rvdslam.runtime import keys
 from rvdslam.runtime.bus import Inlet, InletGroup, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.screen import ANY
-from tests.conftest import read_summary, rvdslam, write_graph
+from tests.conftest import read_summary, rvdslam, wait_until, write_graph
 
 FRAMES = 2000
 
@@ -89,11 +89,11 @@ def test_a_direct_inlet_wakes_for_a_poke_and_never_holds_a_stopped_consumer() ->
     out = Outlet(producer, key)
     sent = threading.Event()
     try:
-        _until(out.matched)
+        wait_until(out.matched)
         taken: list = []
         waiter = threading.Thread(target=lambda: taken.append(group.next(0.1)))
         waiter.start()
-        _until(lambda: inlet._in_recv)
+        wait_until(lambda: inlet._in_recv)
         group.poke()  # a command for the node: it wakes with no message
         waiter.join(10)
         assert not waiter.is_alive() and taken == [None] and inlet.screen.total == 0
@@ -117,10 +117,3 @@ def test_a_direct_inlet_wakes_for_a_poke_and_never_holds_a_stopped_consumer() ->
         out.close()
         consumer.close()
         producer.close()
-
-
-def _until(predicate, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)

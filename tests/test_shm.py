@@ -21,7 +21,7 @@ from rvdslam.runtime import keys, shm
 from rvdslam.runtime.bus import LOCAL, Inlet, Outlet, free_tcp_endpoint, open_session
 from rvdslam.runtime.codec import frame_header, layout
 from rvdslam.runtime.screen import ANY
-from tests.conftest import REPO, read_summary, rvdslam, spawn, write_graph
+from tests.conftest import REPO, read_summary, rvdslam, spawn, wait_until, write_graph
 
 pytestmark = pytest.mark.skipif(not shm.available(), reason="no /dev/shm on this host")
 H, W = 424, 512  # a 1 MB RGB-D frame: well above shm.MIN_BYTES
@@ -45,7 +45,7 @@ class _Link:
         LOCAL.remove(self.inlet)  # stands for another process: Zenoh delivers, not the router
         self.inlet.screen.expect(ANY)
         self.out = Outlet(self.producer, self.key)
-        _wait(lambda: self.out.matched() and self.out.slots and self.out.slots._readers)
+        wait_until(lambda: self.out.matched() and self.out.slots and self.out.slots._readers)
 
     def send_in_background(self, n: int) -> threading.Thread:
         """A started thread sending frames 0..n-1, then the end of stream."""
@@ -75,13 +75,6 @@ class _Link:
         self.out.close()
         self.consumer.close()
         self.producer.close()
-
-
-def _wait(predicate, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.02)
 
 
 def test_a_reader_that_keeps_every_frame_never_sees_one_overwritten() -> None:
@@ -204,7 +197,7 @@ def test_hostile_descriptors_are_refused_and_the_link_goes_on() -> None:
         lay = layout(_frame(0), {"lseq": len(forgeries) + 1})
         lay.header["arrays"]["depth"][2] = ring.slot_size - 8
         link.out._put(frame_header({**lay.header, "shm": [shm.HOST, ring.name, 0, 1, []]}))
-        _wait(lambda: link.inlet.screen.total == len(forgeries) + 1)
+        wait_until(lambda: link.inlet.screen.total == len(forgeries) + 1)
         assert link.inlet.screen.rejected == {"undecodable": len(forgeries) + 1}
         link.out.sent = len(forgeries) + 2
         link.out.send(_frame(7), time.time())
@@ -243,7 +236,7 @@ def test_no_segment_outlives_a_run(tmp_path: Path, end: str) -> None:
         g = write_graph(tmp_path, _graph(100000, 30.0))
         proc = spawn("run", str(g), "--out", str(out), "--quiet")
         partial = out / "seen.json.partial"
-        _wait(lambda: partial.exists() and partial.stat().st_size > 0, timeout=120)
+        wait_until(lambda: partial.exists() and partial.stat().st_size > 0, timeout=120)
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=120)
     else:
